@@ -21,6 +21,14 @@ Two estimators (numpy only):
   :func:`energy_models.fitting.levenberg_marquardt`), with weak priors on m (σ 10 kg around
   the given mass) and η (σ 0.01 around 0.976) because on a ride they trade off with C_rr and
   CdA; starts from the virtual-elevation values.
+
+Wind (eq. 2.5 relative air speed): with a steady wind of velocity (w_E, w_N) [m/s] (the
+direction the air moves to) and the unit vector of the track heading (u_E, u_N) from the
+positions, the along-track (tail) component is w = w_E u_E + w_N u_N and the drag term is
+½ ρ CdA (v − w)|v − w| (cross-wind yaw effects neglected), as in the virtual-elevation
+method with wind (Chung). :func:`fit_power` with ``heading=`` fits (w_E, w_N) with the other
+parameters (weak prior σ ``wind_prior_mps`` around still air); :func:`wind_from_vector` and
+:func:`tail_wind` convert to/from the meteorological speed and direction the wind blows from.
 """
 import numpy as np
 
@@ -31,14 +39,38 @@ RHO_DEFAULT = 1.2
 BOUNDS = dict(cda_m2=(0.15, 0.9), crr=(0.001, 0.04), mass_kg=(35.0, 200.0),
               efficiency=(0.90, 0.995))
 NAMES = ('cda_m2', 'crr', 'mass_kg', 'efficiency')
+WIND_MAX_MPS = 15.0
 
 
-def crank_power(params, v, a, slope_rad, rotating_mass_kg=1.25, rho=RHO_DEFAULT):
-    """Modelled crank power [W] per sample, max(0, ·) of the balance in the module docstring."""
-    cda, crr, m, eta = params
+def crank_power(params, v, a, slope_rad, rotating_mass_kg=1.25, rho=RHO_DEFAULT,
+                tail_wind_mps=None):
+    """Modelled crank power [W] per sample, max(0, ·) of the balance in the module docstring.
+
+    ``tail_wind_mps`` (scalar or per sample, positive along the travel direction) makes the
+    drag ½ ρ CdA (v − w)|v − w| (2.2 with wind); None is still air.
+    """
+    cda, crr, m, eta = params[:4]
+    rel = v if tail_wind_mps is None else v - tail_wind_mps
     f = m * G * (crr * np.cos(slope_rad) + np.sin(slope_rad)) + (m + rotating_mass_kg) * a \
-        + 0.5 * rho * cda * v * v
+        + 0.5 * rho * cda * rel * np.abs(rel)
     return np.maximum(f * v / eta, 0.0)
+
+
+def tail_wind(wind_speed_mps, wind_from_deg, heading):
+    """Along-track (tail) wind [m/s] per sample of a wind blowing *from* ``wind_from_deg``.
+
+    ``heading`` = (u_E, u_N) unit vectors of the travel direction per sample. A wind from the
+    north (0°) is a head wind (−speed) riding north and a tail wind (+speed) riding south.
+    """
+    th = np.radians(wind_from_deg)
+    ue, un = heading
+    return -wind_speed_mps * (np.sin(th) * np.asarray(ue) + np.cos(th) * np.asarray(un))
+
+
+def wind_from_vector(wind_east_mps, wind_north_mps):
+    """(speed [m/s], direction it blows from [deg, 0 = north, clockwise]) of an air velocity."""
+    speed = float(np.hypot(wind_east_mps, wind_north_mps))
+    return speed, float(np.degrees(np.arctan2(-wind_east_mps, -wind_north_mps)) % 360.0)
 
 
 def window_index(t_s, window_s):
@@ -83,14 +115,17 @@ def virtual_elevation_fit(s_m, v, a, power_w, elevation_m, mass_kg, efficiency=0
 
 def fit_power(t_s, v, a, slope_rad, power_w, p0, *, window_s=30.0, rotating_mass_kg=1.25,
               rho=RHO_DEFAULT, mass_prior=(None, 3.0), efficiency_prior=(0.976, 0.005),
-              min_mass_kg=None, max_iter=60, prior_scale_w=10.0, pedalling=None):
+              min_mass_kg=None, max_iter=60, prior_scale_w=10.0, pedalling=None,
+              heading=None, wind_prior_mps=3.0):
     """Least-squares (CdA, C_rr, m, η) on ``window_s`` power windows; returns (params, rmse).
 
     ``p0`` = (CdA, C_rr, m, η) start; ``mass_prior`` = (mean or None for p0's mass, σ);
     ``efficiency_prior`` = (mean, σ): a one-σ departure costs as much as ``prior_scale_w`` of
     RMSE over all windows. ``min_mass_kg`` bounds the mass below (rider + bike). Windows need
     80 % of their samples with power. ``pedalling`` (bool per sample, e.g. recorded cadence
-    > 0) zeroes the modelled power where the rider coasts, as ``ride`` does.
+    > 0) zeroes the modelled power where the rider coasts, as ``ride`` does. ``heading`` =
+    (u_E, u_N) per sample adds a steady wind (w_E, w_N) [m/s] (module docstring; bounds
+    ±15 m/s, prior σ ``wind_prior_mps``): params are then (CdA, C_rr, m, η, w_E, w_N).
     """
     t = np.asarray(t_s, dtype=float)
     valid = np.isfinite(power_w)
@@ -104,21 +139,54 @@ def fit_power(t_s, v, a, slope_rad, power_w, p0, *, window_s=30.0, rotating_mass
     if min_mass_kg is not None:
         lo[2] = max(lo[2], min_mass_kg)
     hi = np.array([BOUNDS[n][1] for n in NAMES])
+    p0 = np.asarray(p0, dtype=float)[:4]
+    if heading is not None:
+        ue, un = (np.asarray(x, dtype=float) for x in heading)
+        lo, hi = np.append(lo, [-WIND_MAX_MPS] * 2), np.append(hi, [WIND_MAX_MPS] * 2)
+        p0 = np.append(p0, [0.0, 0.0])
     scale = np.sqrt(use.sum())
 
     on = np.ones(len(t)) if pedalling is None else np.asarray(pedalling, dtype=float)
 
     def resid(p):
-        est, _ = window_means(k, on * crank_power(p, v, a, slope_rad, rotating_mass_kg, rho),
+        w = None if heading is None else p[4] * ue + p[5] * un
+        est, _ = window_means(k, on * crank_power(p, v, a, slope_rad, rotating_mass_kg, rho, w),
                               valid, 0.0)
         r = (est - meas)[use]
         prior = [(p[2] - m0) / mass_prior[1], (p[3] - efficiency_prior[0]) / efficiency_prior[1]]
+        if heading is not None:
+            prior += [p[4] / wind_prior_mps, p[5] / wind_prior_mps]
         return np.concatenate([r, scale * prior_scale_w * np.array(prior)])
 
+    floor = np.where(np.arange(len(p0)) < 4, 1e-6, 1e-3)     # wind: m/s around 0
+
     def steps(p):
-        return np.maximum(np.abs(p) * 1e-4, 1e-6)
+        return np.maximum(np.abs(p) * 1e-4, floor)
 
     p, _, _ = levenberg_marquardt(resid, np.clip(p0, lo, hi), steps,
                                   lambda q: np.clip(q, lo, hi), max_iter, 1e-9)
     r = resid(p)[:use.sum()]
     return p, float(np.sqrt(np.mean(r ** 2)))
+
+
+def power_rmse(params, t_s, v, a, slope_rad, power_w, *, window_s=30.0, rotating_mass_kg=1.25,
+               rho=RHO_DEFAULT, pedalling=None, heading=None):
+    """RMSE [W] of the modelled crank power of ``params`` against the meter on windows.
+
+    The same windows and model as :func:`fit_power` (``params`` of length 6 with ``heading``
+    add the wind (w_E, w_N)); used to score a fit on samples it was not fitted on.
+    """
+    t = np.asarray(t_s, dtype=float)
+    valid = np.isfinite(power_w)
+    k = window_index(t, window_s)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    meas, use = window_means(k, np.nan_to_num(power_w), valid, 0.8 * window_s / max(dt, 1e-3))
+    if not use.any():
+        return float('nan')
+    w = None
+    if heading is not None and len(params) >= 6:
+        w = params[4] * np.asarray(heading[0]) + params[5] * np.asarray(heading[1])
+    on = np.ones(len(t)) if pedalling is None else np.asarray(pedalling, dtype=float)
+    est, _ = window_means(k, on * crank_power(params, v, a, slope_rad, rotating_mass_kg, rho, w),
+                          valid, 0.0)
+    return float(np.sqrt(np.mean((est - meas)[use] ** 2)))

@@ -486,3 +486,41 @@ def reconcile_speed(t_s, speed_mps, distance_m, window_s=60.0, max_ratio=1.25):
     ratio = np.where(den > 1.0, num / np.where(den > 1.0, den, 1.0), ds_total / ci_total)
     ratio = np.clip(ratio, 1.0 / max_ratio, max_ratio)
     return v * ratio, float(ds_total / ci_total)
+
+
+EARTH_RADIUS_M = 6371008.8
+
+
+def track_heading(lat_deg, lon_deg, distance_m, span_m=10.0):
+    """(u_E, u_N) unit vectors of the travel direction per sample, or None without positions.
+
+    The heading of each sample is the direction from the position ``span_m`` of (recorded)
+    distance before it to the one ``span_m`` after it on a local east/north plane, so GPS
+    jitter at a few metres does not turn it; samples without a defined direction (stops,
+    missing fixes) take the nearest defined one. None when fewer than half the samples have
+    a position.
+    """
+    lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
+    ok = np.isfinite(lat) & np.isfinite(lon)
+    if len(lat) < 3 or ok.mean() < 0.5:
+        return None
+    idx = np.arange(len(lat))
+    lat = np.interp(idx, idx[ok], lat[ok])
+    lon = np.interp(idx, idx[ok], lon[ok])
+    x = np.radians(lon) * EARTH_RADIUS_M * np.cos(np.radians(np.median(lat)))
+    y = np.radians(lat) * EARTH_RADIUS_M
+    d = np.maximum.accumulate(np.nan_to_num(np.asarray(distance_m, dtype=float)))
+    lo = np.searchsorted(d, d - span_m)
+    hi = np.clip(np.searchsorted(d, d + span_m, side='right') - 1, 0, len(d) - 1)
+    dx, dy = x[hi] - x[lo], y[hi] - y[lo]
+    n = np.hypot(dx, dy)
+    good = n > 0.2 * span_m
+    if good.sum() < 2:
+        return None
+    ue = np.where(good, dx / np.where(good, n, 1.0), np.nan)
+    un = np.where(good, dy / np.where(good, n, 1.0), np.nan)
+    pos = np.flatnonzero(good)
+    near = pos[np.clip(np.searchsorted(pos, idx), 0, len(pos) - 1)]
+    prev = pos[np.clip(np.searchsorted(pos, idx) - 1, 0, len(pos) - 1)]
+    near = np.where(np.abs(prev - idx) < np.abs(near - idx), prev, near)
+    return ue[near], un[near]

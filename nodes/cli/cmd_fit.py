@@ -438,6 +438,10 @@ def register(sub):
                    help='trip/ride: residual window [s] (default 10 trip, 30 ride)')
     p.add_argument('--holdout', type=float, default=None,
                    help='trip/ride: held-out final fraction (default 0.3 trip, 0.5 ride)')
+    p.add_argument('--wind', choices=('auto', 'on', 'off'), default='auto',
+                   help='ride: fit a steady wind with CdA/Crr from the heading of the positions '
+                        '(auto: kept only when it predicts the later part of the fitted part '
+                        'better; default auto)')
     p.add_argument('--speed-topic', default='vehicle/speed', help='trip bag: speed topic')
     p.add_argument('--power-topic', default='powertrain/fuel_power',
                    help='trip bag: measured power topic (Float64 W)')
@@ -552,13 +556,23 @@ def run_fit_ride(args):
     holdout = 0.5 if args.holdout is None else args.holdout
     try:
         res = fit_ride(args.file, args.config or 'bicycle', holdout,
-                       30.0 if args.window_s is None else args.window_s, args.overrides)
+                       30.0 if args.window_s is None else args.window_s, args.overrides,
+                       wind=getattr(args, 'wind', 'auto'))
     except (ValueError, FileNotFoundError) as exc:
         raise CliError(str(exc)) from None
     ls, ho = res['least_squares'], res['held_out']
     head = (f"vehicle-energy fit ride {Path(args.file).name}: CdA {ls['cda_m2']:.3f} m^2, "
             f"Crr {ls['crr']:.4f}, mass {ls['mass_kg']:.1f} kg, efficiency "
             f"{ls['efficiency']:.3f}")
+    wd = res['wind']
+    if wd['used']:
+        head += (f"\nwind of the day (not in the fragment): {wd['speed_mps']:.1f} m/s from "
+                 f"{wd['from_deg']:.0f} deg (use: ride --wind {wd['speed_mps']:g}@"
+                 f"{wd['from_deg']:g})")
+    elif wd['mode'] == 'auto' and wd.get('inner_rmse_w'):
+        head += (f"\nno wind fitted: it did not predict the later fitted part better "
+                 f"({wd['inner_rmse_w']['wind']:.1f} W with, "
+                 f"{wd['inner_rmse_w']['still_air']:.1f} W without)")
     if ho:
         head += (f"\nheld-out {res['holdout']:.0%}: RMSE {ho['calibrated']['rmse_w']:.1f} W "
                  f"on {ho['calibrated']['windows']} x {res['window_s']:g} s windows "

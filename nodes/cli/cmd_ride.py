@@ -38,6 +38,10 @@ def register(sub):
     p.add_argument('--no-file-defaults', action='store_true',
                    help="ignore the file's rider weight, bike type and the ride's CP/W\u2032")
     add_overrides(p, 'cyclist.critical_power_w=280')
+    p.add_argument('--wind', metavar='MPS@DEG', type=parse_wind,
+                   help='a known steady wind: speed [m/s] @ direction it blows from [deg, 0 = '
+                        'north, 90 = east], e.g. 4@270; its component along the track '
+                        '(heading from the positions) enters the drag')
     p.add_argument('--max-gap-s', type=float, default=10.0,
                    help='a gap between samples longer than this is a pause (default 10 s)')
     p.add_argument('--window-s', type=float, default=30.0,
@@ -51,6 +55,19 @@ def register(sub):
     p.add_argument('--plot', metavar='PNG', help='write a plot of the ride')
     p.add_argument('--csv', metavar='CSV', help='write per-interval outputs')
     p.set_defaults(func=run)
+
+
+def parse_wind(text):
+    """(speed [m/s], from [deg]) of ``SPEED@DEG`` (``--wind``); a clear error otherwise."""
+    import argparse
+    try:
+        speed, deg = (float(x) for x in str(text).split('@'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'{text!r}: expected SPEED@DEG, e.g. 4@270 (m/s, direction it blows from)') from None
+    if not (0.0 <= speed <= 40.0) or not -360.0 <= deg <= 360.0:
+        raise argparse.ArgumentTypeError(f'{text!r}: speed 0-40 m/s, direction -360..360 deg')
+    return speed, deg % 360.0
 
 
 def simulate_route(path, config='bicycle', overrides=()):
@@ -105,7 +122,8 @@ def run(args):
     s, out, prep = evaluate_file(args.file, args.config, args.overrides, args.max_gap_s,
                                  args.window_s, args.estimate_only,
                                  getattr(args, 'calibration', ()),
-                                 not getattr(args, 'no_file_defaults', False))
+                                 not getattr(args, 'no_file_defaults', False),
+                                 getattr(args, 'wind', None))
     if args.plot:
         plot_ride(out, args.plot, title=s['ride'], window_s=args.window_s)
     if args.csv:

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from energy_models.cycling_fit import crank_power, fit_power, virtual_elevation_fit
+from energy_models.cycling_fit import crank_power, fit_power, power_rmse, \
+    virtual_elevation_fit, wind_from_vector
 from nodes.common.config import load_config
 from nodes.rides.evaluate import ALTITUDE_LAG_S, prepare_ride
 from nodes.rides.profiles import critical_power_from_ride, file_defaults, indoor_reason, \
@@ -55,6 +56,9 @@ LAG_GRID_S = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
 MASS_SIGMA_KNOWN_KG = 3.0      # rider weight in the file (or set): clothes, bottles, scale
 MASS_SIGMA_UNKNOWN_KG = 10.0   # the config's default rider: adults spread by ~10 kg
 MIN_RIDER_KG = 45.0            # lower bound of an unknown adult rider
+WIND_MODES = ('auto', 'on', 'off')
+WIND_KEEP_RATIO = 0.95         # auto: the wind must cut the inner held-out RMSE by 5 %
+WIND_INNER_FRACTION = 0.5      # auto: inner split of the fitted part (fit | score)
 
 
 def fit_altitude_lag(fit_at, has_elevation, grid=LAG_GRID_S, default_s=ALTITUDE_LAG_S):
@@ -77,8 +81,13 @@ def fit_altitude_lag(fit_at, has_elevation, grid=LAG_GRID_S, default_s=ALTITUDE_
     return best, results[best], {k: round(float(v[0]), 2) for k, v in sorted(results.items())}
 
 
-def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=()):
-    """Calibrate on the first part of a ride; returns a result dict (see module docstring)."""
+def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), wind='auto'):
+    """Calibrate on the first part of a ride; returns a result dict (see module docstring).
+
+    ``wind``: 'off' (still air), 'on' (a steady wind fitted with the other parameters from
+    the heading of the positions) or 'auto' (:func:`choose_wind`: the wind is kept only when
+    it predicts the later part of the fitted part better).
+    """
     from nodes.rides.evaluate import evaluate_loaded
     ride = read_ride(path)
     if not ride.has_power:
@@ -89,6 +98,8 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=()):
         raise ValueError(f'{path}: indoor/trainer session ({indoor}): no road to fit')
     if not 0.0 <= holdout < 0.9:
         raise ValueError('--holdout must be in [0, 0.9)')
+    if wind not in WIND_MODES:
+        raise ValueError(f'--wind must be one of {", ".join(WIND_MODES)}, not {wind!r}')
     cfg = load_config(config, list(overrides))
     fit_part, held = split_ride(ride, 1.0 - holdout) if holdout > 0 else (ride, None)
     over, desc = file_defaults(ride, {k: cfg[k] for k in ('cyclist.body_mass_kg',
@@ -128,6 +139,27 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=()):
     lag, (fit_rmse, params, (cda_ve, crr_ve, ve_rmse), start), lag_scan = fit_altitude_lag(
         fit_at, np.isfinite(fit_part.elevation_m).sum() >= 2,
         grid=(lag0,) if fixed else LAG_GRID_S, default_s=lag0)
+    wind_res = dict(mode=wind, used=False, speed_mps=None, from_deg=None)
+    if wind != 'off':
+        prep = prepare_ride(fit_part, altitude_lag_s=lag)
+        if prep.heading is None:
+            wind_res['reason'] = 'no positions: no heading for a wind'
+        else:
+            kw = dict(window_s=window_s, rotating_mass_kg=m_rot, rho=rho,
+                      mass_prior=(m0, mass_sigma), min_mass_kg=min_mass)
+            keep, inner = True, None
+            if wind == 'auto':
+                keep, inner = choose_wind(fit_part, lag, params, kw)
+                wind_res['inner_rmse_w'] = inner
+            if keep:
+                t, v, a, slope, p, _, _ = _samples(prep)
+                p6, rmse6 = fit_power(t, v, a, slope, p, params, pedalling=pedalling(prep),
+                                      heading=prep.heading, **kw)
+                params, fit_rmse = p6[:4], rmse6
+                speed, src = wind_from_vector(p6[4], p6[5])
+                wind_res.update(used=True, speed_mps=round(speed, 2), from_deg=round(src, 0),
+                                east_mps=round(float(p6[4]), 3),
+                                north_mps=round(float(p6[5]), 3))
     cda, crr, mass, eta = (float(x) for x in params)
     area = float(cfg['road_load.frontal_area_m2'])
     rider_mass = float(over['cyclist.body_mass_kg'])
@@ -153,17 +185,52 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=()):
                                   fit_rmse_w=fit_rmse, mass_prior_sigma_kg=mass_sigma),
                start=dict(zip(('cda_m2', 'crr', 'mass_kg', 'efficiency'),
                               (float(x) for x in start))),
-               altitude_lag=dict(lag_s=float(lag), scan=lag_scan),
+               altitude_lag=dict(lag_s=float(lag), scan=lag_scan), wind=wind_res,
                fragment=frag, notes=notes, warnings=list(ride.warnings), held_out=None)
     if held is not None and len(held) > 10:
+        day_wind = (wind_res['speed_mps'], wind_res['from_deg']) if wind_res['used'] else None
         with tempfile.TemporaryDirectory() as tmp:
             fp = Path(tmp) / 'fit.yaml'
             fp.write_text(fragment_yaml(frag, ''))
-            s_cal, _, _ = evaluate_loaded(held, config, overrides, calibrations=[fp])
+            s_cal, _, _ = evaluate_loaded(held, config, overrides, calibrations=[fp],
+                                          wind=day_wind)
             s_def, _, _ = evaluate_loaded(held, config, overrides)
         res['held_out'] = dict(calibrated=s_cal['power_comparison'],
                                default=s_def['power_comparison'])
     return res
+
+
+def choose_wind(fit_part, lag, params, kw, fraction=WIND_INNER_FRACTION,
+                keep_ratio=WIND_KEEP_RATIO):
+    """(keep the wind?, {'still_air': RMSE, 'wind': RMSE}) by a time-forward inner split.
+
+    The fitted part is split again by time: both models (still air, steady wind) are fitted
+    on its first ``fraction`` and scored on the rest, which the fits have not seen. A wind
+    is a property of the day that may change; it is kept only when it predicts the later
+    samples at least ``1 - keep_ratio`` better than still air (2 more parameters must earn
+    their place out of sample, not in it).
+    """
+    inner_fit, inner_test = split_ride(fit_part, fraction)
+    pa, pb = prepare_ride(inner_fit, altitude_lag_s=lag), prepare_ride(inner_test,
+                                                                      altitude_lag_s=lag)
+    if pa.heading is None or pb.heading is None:
+        return False, None
+    ta, va, aa, sa, powa, _, _ = _samples(pa)
+    tb, vb, ab, sb, powb, _, _ = _samples(pb)
+    scores = {}
+    try:
+        for name, heading in (('still_air', None), ('wind', pa.heading)):
+            p, _ = fit_power(ta, va, aa, sa, powa, params, pedalling=pedalling(pa),
+                             heading=heading, **kw)
+            scores[name] = round(power_rmse(
+                p, tb, vb, ab, sb, powb, window_s=kw['window_s'],
+                rotating_mass_kg=kw['rotating_mass_kg'], rho=kw['rho'],
+                pedalling=pedalling(pb), heading=pb.heading), 2)
+    except ValueError:            # too short to split: no evidence for a wind
+        return False, None
+    keep = bool(np.isfinite(scores['wind']) and scores['wind'] < keep_ratio * scores[
+        'still_air'])
+    return keep, scores
 
 
 def fragment_yaml(frag, comment):

@@ -32,12 +32,15 @@ def solo_floor(cda_m2, crr):
 
 
 def solo_floor_power(speed_mps, accel_mps2, slope_rad, mass_kg, cda_m2=0.32, crr=0.005,
-                     pedalling=None, rotating_mass_kg=1.25, rho=1.2):
-    """Lowest crank power [W] of a solo rider per interval on a bike with CdA, C_rr given."""
+                     pedalling=None, rotating_mass_kg=1.25, rho=1.2, tail_wind_mps=None):
+    """Lowest crank power [W] of a solo rider per interval on a bike with CdA, C_rr given.
+
+    ``tail_wind_mps`` (per interval) is a known wind's along-track component (None: still air).
+    """
     cda, crr = solo_floor(cda_m2, crr)
     p = crank_power((cda, crr, mass_kg, 1.0), np.asarray(speed_mps, dtype=float),
                     np.asarray(accel_mps2, dtype=float), np.asarray(slope_rad, dtype=float),
-                    rotating_mass_kg, rho)
+                    rotating_mass_kg, rho, tail_wind_mps)
     return p if pedalling is None else np.where(pedalling, p, 0.0)
 
 

@@ -31,8 +31,9 @@ import datetime as _dt
 import numpy as np
 
 from energy_models import build_powertrain, simulate
+from energy_models.cycling_fit import tail_wind
 from energy_models.cycling_profile import (ELEVATION_PARAMETERS, fuse_elevation, hampel,
-                                           moving_average, reconcile_speed)
+                                           moving_average, reconcile_speed, track_heading)
 from energy_models.summary import add_totals, summary as _summary
 from nodes.common.config import load_config
 from nodes.rides.profiles import critical_power_from_ride, file_defaults as _file_defaults, \
@@ -57,6 +58,18 @@ class PreparedRide:
     cadence_radps: np.ndarray
     segments: list                     # (start, stop) sample index pairs, stop exclusive
     notes: dict = field(default_factory=dict)
+    heading: tuple = None              # (u_E, u_N) travel direction per sample, or None
+
+    def tail_wind_mps(self, wind):
+        """Along-track wind [m/s] per sample of ``wind`` = (speed [m/s], from [deg]), or None.
+
+        None when no wind is given; ValueError when the ride has no positions (no heading).
+        """
+        if wind is None or not wind[0]:
+            return None
+        if self.heading is None:
+            raise ValueError('a wind needs the positions of the ride (the heading): none here')
+        return tail_wind(float(wind[0]), float(wind[1]), self.heading)
 
     def measured(self, sl=slice(None)):
         """Measured-signal dict for a slice (only the signals the ride has)."""
@@ -173,18 +186,23 @@ def prepare_ride(ride, max_gap_s=10.0, elevation_params=None, speed_window=3,
     segments = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b - a >= 2]
     notes['pauses'] = int(len(gaps))
     notes['paused_s'] = float(np.sum(np.diff(t)[gaps - 1])) if len(gaps) else 0.0
-    return PreparedRide(t, spd, np.arctan(grade), dist, fill_gaps(ele), pw, cad, segments, notes)
+    heading = track_heading(cols['lat_deg'], cols['lon_deg'], dist)
+    return PreparedRide(t, spd, np.arctan(grade), dist, fill_gaps(ele), pw, cad, segments, notes,
+                        heading)
 
 
 # ----------------------------------------------------------------- evaluation
 
 
-def evaluate_ride(powertrain, prep, state=None):
+def evaluate_ride(powertrain, prep, state=None, wind=None):
     """Run ``powertrain`` over the segments; returns (outputs, summary, final state).
 
     The powertrain state (gear, SoC, fatigue, W′bal) carries across segments; over a pause
     the rider recovers (``powertrain.rest``). Outputs are the concatenated per-interval arrays.
+    ``wind`` = (speed [m/s], direction it blows from [deg]): a steady wind whose along-track
+    component (from the heading of the positions) enters the drag (2.2).
     """
+    w_tail = prep.tail_wind_mps(wind)
     state = state or powertrain.initial_state()
     soc0 = state.soc
     parts, tot = [], {}
@@ -194,7 +212,8 @@ def evaluate_ride(powertrain, prep, state=None):
             state = powertrain.rest(state, float(prep.t_s[a] - prep.t_s[last_end - 1]))
         sl = slice(a, b)
         res = simulate(powertrain, prep.t_s[sl], prep.speed_mps[sl], prep.slope_rad[sl],
-                       measured=prep.measured(sl), state=state)
+                       measured=prep.measured(sl), state=state,
+                       wind_mps=None if w_tail is None else w_tail[sl])
         parts.append(res.outputs)
         tot = add_totals(tot, res.totals) if tot else res.totals
         state = res.state
@@ -306,19 +325,20 @@ def config_with_fragments(config='bicycle', calibrations=(), overrides=()):
 
 
 def evaluate_file(path, config='bicycle', overrides=(), max_gap_s=10.0, window_s=30.0,
-                  estimate_only=False, calibrations=(), file_defaults=True):
+                  estimate_only=False, calibrations=(), file_defaults=True, wind=None):
     """Evaluate a ride file; returns (summary dict, outputs, prepared ride).
 
     Order of precedence: ``--set`` > calibration fragments > the config file's own keys when
     it is not a bundled one > what the ride file says (bike type, rider weight, CP/W′ from the
-    ride's power) > the bundled config.
+    ride's power) > the bundled config. ``wind`` = (speed [m/s], from [deg]) of a steady wind
+    (:func:`evaluate_ride`).
     """
     return evaluate_loaded(read_ride(path), config, overrides, max_gap_s, window_s,
-                           estimate_only, calibrations, file_defaults)
+                           estimate_only, calibrations, file_defaults, wind)
 
 
 def evaluate_loaded(ride, config='bicycle', overrides=(), max_gap_s=10.0, window_s=30.0,
-                    estimate_only=False, calibrations=(), file_defaults=True):
+                    estimate_only=False, calibrations=(), file_defaults=True, wind=None):
     """:func:`evaluate_file` on a :class:`~nodes.rides.readers.Ride` already read."""
     base, extra, explicit = config_with_fragments(config, calibrations, overrides)
     cfg = load_config(base, extra)
@@ -374,7 +394,9 @@ def evaluate_loaded(ride, config='bicycle', overrides=(), max_gap_s=10.0, window
     measured_power = prep.power_w.copy()
     if estimate_only or indoor:
         prep.power_w[:] = float('nan') if estimate_only else prep.power_w
-    out, s, _ = evaluate_ride(pt, prep)
+    if indoor:
+        wind = None
+    out, s, _ = evaluate_ride(pt, prep, wind=wind)
     meas = _per_interval(prep, measured_power)
     if indoor:
         warnings.append(f'indoor/trainer session ({indoor}): no speed-based power estimate; '
@@ -384,7 +406,7 @@ def evaluate_loaded(ride, config='bicycle', overrides=(), max_gap_s=10.0, window
         cmp = compare_power(out['t_s'], out['dt_s'], out['cyclist_power_estimated_w'], meas,
                             window_s)
         if cmp['windows']:
-            cmp['drafting'] = _drafting(cfg, prep, out, meas, window_s)
+            cmp['drafting'] = _drafting(cfg, prep, out, meas, window_s, wind)
             d = cmp['drafting']
             if d['below_solo_fraction'] >= DRAFT_WARNING_FRACTION:
                 warnings.append(
@@ -397,6 +419,8 @@ def evaluate_loaded(ride, config='bicycle', overrides=(), max_gap_s=10.0, window
              power_comparison=cmp, cleaning=prep.notes,
              indoor=indoor, warnings=warnings, file_metadata=ride.meta, rider_and_bike=profile,
              calibrations=[str(c) for c in calibrations],
+             wind=None if wind is None else dict(speed_mps=float(wind[0]),
+                                                 from_deg=float(wind[1])),
              cyclist_energy_j=float((out['cyclist_power_w'] * out['dt_s']).sum()),
              cyclist_energy_estimated_j=None if indoor else float(
                  (out['cyclist_power_estimated_w'] * out['dt_s']).sum()),
@@ -409,7 +433,7 @@ def evaluate_loaded(ride, config='bicycle', overrides=(), max_gap_s=10.0, window
 DRAFT_WARNING_FRACTION = 0.1     # share of below-solo windows that earns a warning
 
 
-def _drafting(cfg, prep, out, meas, window_s):
+def _drafting(cfg, prep, out, meas, window_s, wind=None):
     """:func:`nodes.rides.drafting.draft_diagnostic` of an evaluated ride."""
     from nodes.rides.drafting import draft_diagnostic, solo_floor, solo_floor_power
     cad = _per_interval(prep, prep.cadence_radps)
@@ -419,7 +443,9 @@ def _drafting(cfg, prep, out, meas, window_s):
                              float(cfg['vehicle.mass_kg']), cda, crr,
                              ~(np.isfinite(cad) & (cad <= 0)),
                              float(cfg['vehicle.rotating_mass_kg']),
-                             float(cfg['road_load.air_density_kgpm3']))
+                             float(cfg['road_load.air_density_kgpm3']),
+                             None if wind is None else _per_interval_mid(
+                                 prep, prep.tail_wind_mps(wind)))
     f_cda, f_crr = solo_floor(cda, crr)
     return draft_diagnostic(out['t_s'], out['dt_s'], out['cyclist_power_estimated_w'], meas,
                             floor, window_s, dict(cda_m2=round(f_cda, 4), crr=round(f_crr, 5)))
@@ -427,6 +453,11 @@ def _drafting(cfg, prep, out, meas, window_s):
 
 def _per_interval(prep, x):
     return np.concatenate([x[a + 1:b] for a, b in prep.segments])
+
+
+def _per_interval_mid(prep, x):
+    """Midpoint value per interval of a per-sample series (as :func:`simulate` takes it)."""
+    return np.concatenate([0.5 * (x[a:b - 1] + x[a + 1:b]) for a, b in prep.segments])
 
 
 def _gain(z):
