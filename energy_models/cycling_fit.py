@@ -116,7 +116,7 @@ def virtual_elevation_fit(s_m, v, a, power_w, elevation_m, mass_kg, efficiency=0
 def fit_power(t_s, v, a, slope_rad, power_w, p0, *, window_s=30.0, rotating_mass_kg=1.25,
               rho=RHO_DEFAULT, mass_prior=(None, 3.0), efficiency_prior=(0.976, 0.005),
               min_mass_kg=None, max_iter=60, prior_scale_w=10.0, pedalling=None,
-              heading=None, wind_prior_mps=3.0):
+              heading=None, wind_prior_mps=6.0):
     """Least-squares (CdA, C_rr, m, η) on ``window_s`` power windows; returns (params, rmse).
 
     ``p0`` = (CdA, C_rr, m, η) start; ``mass_prior`` = (mean or None for p0's mass, σ);

@@ -140,6 +140,7 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
         fit_at, np.isfinite(fit_part.elevation_m).sum() >= 2,
         grid=(lag0,) if fixed else LAG_GRID_S, default_s=lag0)
     wind_res = dict(mode=wind, used=False, speed_mps=None, from_deg=None)
+    still_params = params
     if wind != 'off':
         prep = prepare_ride(fit_part, altitude_lag_s=lag)
         if prep.heading is None:
@@ -162,20 +163,20 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
                                 north_mps=round(float(p6[5]), 3))
     cda, crr, mass, eta = (float(x) for x in params)
     area = float(cfg['road_load.frontal_area_m2'])
-    rider_mass = float(over['cyclist.body_mass_kg'])
-    if not known:       # the fit weighed the rider: total minus the bike and kit
-        rider_mass = max(MIN_RIDER_KG, mass - desc['bike_mass_kg'] - KIT_MASS_KG)
-    frag = {'road_load.drag_coefficient': round(cda / area, 4),
-            'road_load.rolling_coefficient': round(crr, 5),
-            'vehicle.mass_kg': round(mass, 2),
-            'vehicle.drivetrain_efficiency': round(eta, 4),
-            'bicycle.altitude_lag_s': float(lag),
-            'cyclist.body_mass_kg': round(rider_mass, 2)}
+
+    def rider_of(total):
+        if known:
+            return float(over['cyclist.body_mass_kg'])
+        # the fit weighed the rider: total minus the bike and kit
+        return max(MIN_RIDER_KG, total - desc['bike_mass_kg'] - KIT_MASS_KG)
+    rider_mass = rider_of(mass)
+    frag = _fragment(params, area, lag, rider_mass)
     est = critical_power_from_ride(ride.t_s, ride.power_w)
+    cp = {}
     if est is not None:
-        frag['cyclist.critical_power_w'] = round(est[0], 1)
-        frag['cyclist.w_prime_j'] = round(est[1], 0)
-        frag['cyclist.fatigue_basis'] = 'power'
+        cp = {'cyclist.critical_power_w': round(est[0], 1), 'cyclist.w_prime_j': round(est[1], 0),
+              'cyclist.fatigue_basis': 'power'}
+        frag.update(cp)
     res = dict(ride=ride.source, config=str(config), holdout=holdout, window_s=window_s,
                fitted_s=float(fit_part.t_s[-1]), held_out_s=None if held is None else float(
                    held.t_s[-1]),
@@ -195,9 +196,28 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
             s_cal, _, _ = evaluate_loaded(held, config, overrides, calibrations=[fp],
                                           wind=day_wind)
             s_def, _, _ = evaluate_loaded(held, config, overrides)
+            still = None
+            if day_wind is not None:    # the same fit in still air, for comparison
+                fs = Path(tmp) / 'still.yaml'
+                fs.write_text(fragment_yaml(dict(_fragment(
+                    still_params, area, lag, rider_of(float(still_params[2]))), **cp), ''))
+                still = evaluate_loaded(held, config, overrides,
+                                        calibrations=[fs])[0]['power_comparison']
         res['held_out'] = dict(calibrated=s_cal['power_comparison'],
-                               default=s_def['power_comparison'])
+                               default=s_def['power_comparison'],
+                               calibrated_still_air=still or s_cal['power_comparison'])
     return res
+
+
+def _fragment(params, frontal_area_m2, lag_s, rider_mass_kg):
+    """Config keys of fitted (CdA, C_rr, m, η), the altitude lag and the rider's mass."""
+    cda, crr, mass, eta = (float(x) for x in params[:4])
+    return {'road_load.drag_coefficient': round(cda / frontal_area_m2, 4),
+            'road_load.rolling_coefficient': round(crr, 5),
+            'vehicle.mass_kg': round(mass, 2),
+            'vehicle.drivetrain_efficiency': round(eta, 4),
+            'bicycle.altitude_lag_s': float(lag_s),
+            'cyclist.body_mass_kg': round(rider_mass_kg, 2)}
 
 
 def choose_wind(fit_part, lag, params, kw, fraction=WIND_INNER_FRACTION,
@@ -211,8 +231,8 @@ def choose_wind(fit_part, lag, params, kw, fraction=WIND_INNER_FRACTION,
     their place out of sample, not in it).
     """
     inner_fit, inner_test = split_ride(fit_part, fraction)
-    pa, pb = prepare_ride(inner_fit, altitude_lag_s=lag), prepare_ride(inner_test,
-                                                                      altitude_lag_s=lag)
+    pa = prepare_ride(inner_fit, altitude_lag_s=lag)
+    pb = prepare_ride(inner_test, altitude_lag_s=lag)
     if pa.heading is None or pb.heading is None:
         return False, None
     ta, va, aa, sa, powa, _, _ = _samples(pa)

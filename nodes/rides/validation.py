@@ -174,8 +174,10 @@ def validate_ride(path, window_s=30.0):
         cp_w=s['rider_and_bike'].get('critical_power', {}).get('cp_w'),
         w_prime_balance_min_j=s['w_prime_balance_min_j'], exhausted_s=s['exhausted_s'],
         fitted=dict(fit['least_squares'], altitude_lag_s=fit['altitude_lag']['lag_s']),
-        held_out_calibrated_rmse_w=fit['held_out']['calibrated'][
-            'rmse_w'], held_out_default_rmse_w=fit['held_out']['default']['rmse_w'])
+        wind=fit['wind'],
+        held_out_calibrated_rmse_w=fit['held_out']['calibrated']['rmse_w'],
+        held_out_still_air_rmse_w=fit['held_out']['calibrated_still_air']['rmse_w'],
+        held_out_default_rmse_w=fit['held_out']['default']['rmse_w'])
 
 
 def run_validation(cache=None, download=True, window_s=30.0):
@@ -197,16 +199,31 @@ def run_validation(cache=None, download=True, window_s=30.0):
     return rows, indoor
 
 
+def not_assessable(r):
+    """Reason a ride cannot be scored against the targets, or None (counted apart)."""
+    if r.get('no_altitude'):
+        return 'no altitude: flat road assumed, climbs not counted'
+    return None
+
+
+def _wind_text(w):
+    if not w or not w.get('used'):
+        inner = (w or {}).get('inner_rmse_w')
+        return 'none' + (f" ({inner['wind']:.0f} vs {inner['still_air']:.0f} W)" if inner
+                         else '')
+    return f"{w['speed_mps']:.1f} m/s from {w['from_deg']:.0f}°"
+
+
 def markdown(rows, indoor):
     """Markdown tables of :func:`run_validation` results."""
     out = ['| ride | min | km | +m | bike type | naive RMSE / bias [W] | default RMSE / bias [W] '
            '| default / naive | below solo [% windows] (default RMSE on the others [W]) '
-           '| fit on 1st half: CdA, C_rr, mass, altitude lag '
-           '| 2nd half calibrated (default) RMSE [W] |', '|---' * 11 + '|']
-    met = dict(default=0, held_out=0, rides=0)
+           '| fit on 1st half: CdA, C_rr, mass, altitude lag | wind of the fit '
+           '| 2nd half calibrated (still air; default) RMSE [W] |', '|---' * 12 + '|']
+    met = dict(default=0, held_out=0, rides=0, excluded=[], default_all=0, held_out_all=0)
     for name, r in rows:
         if isinstance(r, str):
-            out.append(f'| {name} | {r} |' + ' |' * 9)
+            out.append(f'| {name} | {r} |' + ' |' * 10)
             continue
         f = r['fitted']
         lag = f", {f['altitude_lag_s']:g} s" if f.get('altitude_lag_s') is not None else ''
@@ -214,19 +231,35 @@ def markdown(rows, indoor):
         solo = '' if below is None else f"{100 * below:.0f}" + (
             f" ({r['solo_rmse_w']:.1f})" if below > 0 and r.get('solo_rmse_w') else '')
         gain = 'no altitude' if r.get('no_altitude') else f"{r['elevation_gain_m'] or 0:.0f}"
+        still = r.get('held_out_still_air_rmse_w', r['held_out_calibrated_rmse_w'])
         out.append(
             f"| {name} | {r['duration_min']:.0f} | {r['distance_km']:.1f} | "
             f"{gain} | {r['bike_type']} | {r['naive_rmse_w']:.1f} / "
             f"{r['naive_bias_w']:+.1f} | {r['default_rmse_w']:.1f} / {r['default_bias_w']:+.1f}"
             f" | {r['ratio_to_naive']:.2f} | {solo} | {f['cda_m2']:.2f} m², {f['crr']:.4f}, "
-            f"{f['mass_kg']:.1f} kg{lag} | {r['held_out_calibrated_rmse_w']:.1f} "
-            f"({r['held_out_default_rmse_w']:.1f}) |")
+            f"{f['mass_kg']:.1f} kg{lag} | {_wind_text(r.get('wind'))} "
+            f"| {r['held_out_calibrated_rmse_w']:.1f} ({still:.1f}; "
+            f"{r['held_out_default_rmse_w']:.1f}) |")
+        ok_default = r['ratio_to_naive'] <= 0.75 and r['default_rmse_w'] < 45.0
+        ok_held = r['held_out_calibrated_rmse_w'] < 25.0
+        met['default_all'] += ok_default
+        met['held_out_all'] += ok_held
+        reason = not_assessable(r)
+        if reason:
+            met['excluded'].append(f'{name}: {reason}')
+            continue
         met['rides'] += 1
-        met['default'] += r['ratio_to_naive'] <= 0.75 and r['default_rmse_w'] < 45.0
-        met['held_out'] += r['held_out_calibrated_rmse_w'] < 25.0
-    if met['rides']:
-        out += ['', f"Default RMSE ≤ 0.75 × naive and < 45 W: {met['default']} of {met['rides']}"
-                f" rides; calibrated second half < 25 W: {met['held_out']} of {met['rides']}."]
+        met['default'] += ok_default
+        met['held_out'] += ok_held
+    total = met['rides'] + len(met['excluded'])
+    if total:
+        out += ['', f"Default RMSE ≤ 0.75 × naive and < 45 W: {met['default']} of "
+                f"{met['rides']} assessable rides; calibrated second half < 25 W: "
+                f"{met['held_out']} of {met['rides']}."]
+        if met['excluded']:
+            out += [f"Not assessable ({len(met['excluded'])}, not counted above): "
+                    + '; '.join(met['excluded']) + f". On all {total} rides: "
+                    f"{met['default_all']} and {met['held_out_all']}."]
     out += ['', '| indoor ride | recognised as indoor/virtual |', '|---|---|']
     out += [f'| {n} | {v} |' for n, v in indoor]
     return '\n'.join(out) + '\n'
