@@ -22,7 +22,7 @@ from nodes.common.config import load_config
 from nodes.rides.evaluate import ALTITUDE_LAG_S, prepare_ride
 from nodes.rides.profiles import critical_power_from_ride, file_defaults, indoor_reason, \
     KIT_MASS_KG
-from nodes.rides.readers import FIELDS, read_ride
+from nodes.rides.readers import FIELDS, read_ride, Ride
 
 
 def split_ride(ride, fraction):
@@ -84,12 +84,13 @@ def fit_altitude_lag(fit_at, has_elevation, grid=LAG_GRID_S, default_s=ALTITUDE_
 def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), wind='auto'):
     """Calibrate on the first part of a ride; returns a result dict (see module docstring).
 
+    ``path``: a ride file or a :class:`~nodes.rides.readers.Ride` already read.
     ``wind``: 'off' (still air), 'on' (a steady wind fitted with the other parameters from
     the heading of the positions) or 'auto' (:func:`choose_wind`: the wind is kept only when
     it predicts the later part of the fitted part better).
     """
     from nodes.rides.evaluate import evaluate_loaded
-    ride = read_ride(path)
+    ride = path if isinstance(path, Ride) else read_ride(path)
     if not ride.has_power:
         raise ValueError(f'{path}: no power meter data: fit ride needs measured power')
     cov = max(np.isfinite(ride.speed_mps).mean(), np.isfinite(ride.distance_m).mean())

@@ -160,7 +160,10 @@ def validate_ride(path, window_s=30.0):
     t, dt, p_naive, p_meas = naive_power(ride)
     naive = compare_power(t, dt, p_naive, p_meas, window_s)
     s, _, _ = evaluate_file(path, window_s=window_s)
-    fit = fit_ride(path, holdout=0.5, window_s=window_s)
+    fit = fit_ride(ride, holdout=0.5, window_s=window_s)
+    # the floor of the model class on the scored half: fitted on that half itself, still air
+    from nodes.rides.calibrate import split_ride
+    floor = fit_ride(split_ride(ride, 0.5)[1], holdout=0.0, window_s=window_s, wind='off')
     c = s['power_comparison']
     d = c.get('drafting') or {}
     return dict(
@@ -177,7 +180,8 @@ def validate_ride(path, window_s=30.0):
         wind=fit['wind'],
         held_out_calibrated_rmse_w=fit['held_out']['calibrated']['rmse_w'],
         held_out_still_air_rmse_w=fit['held_out']['calibrated_still_air']['rmse_w'],
-        held_out_default_rmse_w=fit['held_out']['default']['rmse_w'])
+        held_out_default_rmse_w=fit['held_out']['default']['rmse_w'],
+        second_half_floor_rmse_w=floor['least_squares']['fit_rmse_w'])
 
 
 def run_validation(cache=None, download=True, window_s=30.0):
@@ -206,6 +210,10 @@ def not_assessable(r):
     return None
 
 
+def _num(x):
+    return '' if x is None else f'{x:.1f}'
+
+
 def _wind_text(w):
     if not w or not w.get('used'):
         inner = (w or {}).get('inner_rmse_w')
@@ -219,11 +227,13 @@ def markdown(rows, indoor):
     out = ['| ride | min | km | +m | bike type | naive RMSE / bias [W] | default RMSE / bias [W] '
            '| default / naive | below solo [% windows] (default RMSE on the others [W]) '
            '| fit on 1st half: CdA, C_rr, mass, altitude lag | wind of the fit '
-           '| 2nd half calibrated (still air; default) RMSE [W] |', '|---' * 12 + '|']
-    met = dict(default=0, held_out=0, rides=0, excluded=[], default_all=0, held_out_all=0)
+           '| 2nd half calibrated (still air; default) RMSE [W] '
+           '| floor: fitted on the 2nd half itself [W] |', '|---' * 13 + '|']
+    met = dict(default=0, held_out=0, rides=0, excluded=[], default_all=0, held_out_all=0,
+               reachable=0, reachable_met=0)
     for name, r in rows:
         if isinstance(r, str):
-            out.append(f'| {name} | {r} |' + ' |' * 10)
+            out.append(f'| {name} | {r} |' + ' |' * 11)
             continue
         f = r['fitted']
         lag = f", {f['altitude_lag_s']:g} s" if f.get('altitude_lag_s') is not None else ''
@@ -239,7 +249,7 @@ def markdown(rows, indoor):
             f" | {r['ratio_to_naive']:.2f} | {solo} | {f['cda_m2']:.2f} m², {f['crr']:.4f}, "
             f"{f['mass_kg']:.1f} kg{lag} | {_wind_text(r.get('wind'))} "
             f"| {r['held_out_calibrated_rmse_w']:.1f} ({still:.1f}; "
-            f"{r['held_out_default_rmse_w']:.1f}) |")
+            f"{r['held_out_default_rmse_w']:.1f}) | {_num(r.get('second_half_floor_rmse_w'))} |")
         ok_default = r['ratio_to_naive'] <= 0.75 and r['default_rmse_w'] < 45.0
         ok_held = r['held_out_calibrated_rmse_w'] < 25.0
         met['default_all'] += ok_default
@@ -251,11 +261,18 @@ def markdown(rows, indoor):
         met['rides'] += 1
         met['default'] += ok_default
         met['held_out'] += ok_held
+        floor = r.get('second_half_floor_rmse_w')
+        if floor is not None and floor < 25.0:
+            met['reachable'] += 1
+            met['reachable_met'] += ok_held
     total = met['rides'] + len(met['excluded'])
     if total:
         out += ['', f"Default RMSE ≤ 0.75 × naive and < 45 W: {met['default']} of "
                 f"{met['rides']} assessable rides; calibrated second half < 25 W: "
-                f"{met['held_out']} of {met['rides']}."]
+                f"{met['held_out']} of {met['rides']}; the floor (the same model fitted on the "
+                f"second half itself) is below 25 W on {met['reachable']} of them, and the "
+                f"calibration from the first half meets 25 W on {met['reachable_met']} of "
+                f"those {met['reachable']}."]
         if met['excluded']:
             out += [f"Not assessable ({len(met['excluded'])}, not counted above): "
                     + '; '.join(met['excluded']) + f". On all {total} rides: "
