@@ -144,3 +144,25 @@ def test_ride_with_a_known_wind(tmp_path, capsys):
     rc = cli.main(['ride', str(nopos), '--wind', '4@0'])
     err = capsys.readouterr().err
     assert rc == 2 and 'positions' in err and 'Traceback' not in err
+
+
+def test_residual_breakdown_puts_each_miss_in_its_bin():
+    from nodes.rides.evaluate import residual_breakdown
+    # 40 windows of 30 s: the first 20 at 30 km/h heading north on the flat (estimate exact),
+    # the last 20 at 40 km/h heading east down a 4 % grade (estimate 60 W high)
+    n = 1200
+    t = np.arange(1.0, n + 1.0)
+    dt = np.ones(n)
+    fast = t > 600
+    v = np.where(fast, 40.0, 30.0) / 3.6
+    slope = np.where(fast, np.arctan(-0.04), 0.0)
+    meas = np.full(n, 200.0)
+    est = meas + np.where(fast, 60.0, 0.0)
+    heading = (np.where(fast, 1.0, 0.0), np.where(fast, 0.0, 1.0))
+    g = residual_breakdown(t, dt, est, meas, v, slope, heading)
+    assert g['speed_kmh']['25..36'] == dict(windows=20, bias_w=0.0, rmse_w=0.0)
+    assert g['speed_kmh']['36..'] == dict(windows=20, bias_w=60.0, rmse_w=60.0)
+    assert g['grade_pct']['..-3']['bias_w'] == 60.0 and g['grade_pct']['-1..1']['windows'] == 20
+    assert g['heading']['E']['bias_w'] == 60.0 and g['heading']['N']['bias_w'] == 0.0
+    assert g['heading']['S']['windows'] == 0
+    assert [g['time_quarter'][q]['bias_w'] for q in '1234'] == [0.0, 0.0, 60.0, 60.0]

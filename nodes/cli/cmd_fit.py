@@ -594,6 +594,11 @@ def run_fit_ride(args):
               f"Crr {ve['crr']:.4f}, elevation RMSE {ve['rmse_m']:.2f} m")
     print(f"least squares on {res['window_s']:g} s power windows: fit RMSE "
           f"{ls['fit_rmse_w']:.1f} W")
+    if ho:
+        from nodes.cli.cmd_ride import residual_lines
+        lines = residual_lines(ho['calibrated'].get('residuals') or {})
+        if lines:
+            print('held-out part, calibrated:\n' + '\n'.join(lines))
     print(text, end='')
     if args.out:
         print(f'fragment: {args.out} (use: vehicle-energy ride RIDE --calibration {args.out})')

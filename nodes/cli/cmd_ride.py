@@ -57,6 +57,20 @@ def register(sub):
     p.set_defaults(func=run)
 
 
+def residual_lines(groups):
+    """Text lines of :func:`nodes.rides.evaluate.residual_breakdown` (bias/RMSE per bin)."""
+    names = dict(speed_kmh='speed [km/h]', grade_pct='grade [%]', heading='heading',
+                 time_quarter='quarter of the ride')
+    out = []
+    for key, bins in groups.items():
+        parts = [f"{b} {g['bias_w']:+.0f}/{g['rmse_w']:.0f} ({g['windows']})"
+                 for b, g in bins.items() if g['windows']]
+        if parts:
+            out.append(f"  estimate - meter by {names.get(key, key)}, bias/RMSE W (windows): "
+                       + ', '.join(parts))
+    return out
+
+
 def parse_wind(text):
     """(speed [m/s], from [deg]) of ``SPEED@DEG`` (``--wind``); a clear error otherwise."""
     import argparse
@@ -160,6 +174,7 @@ def run(args):
         if d.get('below_solo_windows') and d.get('solo_rmse_w') is not None:
             lines.append(f"{d['below_solo_windows']} windows below a solo rider's power "
                          f"(drafting or tail wind); RMSE on the others {d['solo_rmse_w']:.1f} W")
+        lines += residual_lines(c.get('residuals') or {})
     elif s['indoor']:
         lines.append(f"indoor/trainer session ({s['indoor']}): no speed-based estimate")
     else:

@@ -293,6 +293,53 @@ def window_means(t_s, dt_s, x, window_s=30.0):
     return float(np.asarray(t_s, dtype=float)[0]) + window_s * (np.arange(len(w)) + 1), mean
 
 
+RESIDUAL_BINS = dict(
+    speed_kmh=((None, 25.0), (25.0, 36.0), (36.0, None)),
+    grade_pct=((None, -3.0), (-3.0, -1.0), (-1.0, 1.0), (1.0, 3.0), (3.0, None)))
+HEADING_SECTORS = ('N', 'NE', 'E', 'SE', 'S', 'SW', 'W', 'NW')
+
+
+def residual_breakdown(t_s, dt_s, estimated_w, measured_w, speed_mps, slope_rad,
+                       heading=None, window_s=30.0, min_coverage=0.8):
+    """Where the estimate misses: window residuals (estimate − meter) grouped per bin [W].
+
+    The windows of :func:`compare_power`, grouped by their mean speed [km/h], mean grade
+    [%], heading sector (8 compass sectors of the mean travel direction, when ``heading`` =
+    (u_E, u_N) per interval is given: a steady wind shows as a bias that turns with the
+    heading) and quarter of the ride's time. Each group: windows, bias, RMSE.
+    """
+    meas = np.asarray(measured_w, dtype=float)
+    est = np.asarray(estimated_w, dtype=float)
+    ok = np.isfinite(meas) & np.isfinite(est)
+    series = [est, meas, speed_mps, np.tan(slope_rad)]
+    if heading is not None:
+        series += list(heading)
+    _, cover, sums = window_sums(t_s, dt_s, ok, series, window_s)
+    use = cover >= min_coverage * window_s
+    if not use.any():
+        return {}
+    mean = [x[use] / cover[use] for x in sums]
+    r = mean[0] - mean[1]
+    groups = {}
+
+    def stats(mask):
+        return dict(windows=int(mask.sum()), bias_w=round(float(np.mean(r[mask])), 1),
+                    rmse_w=round(float(np.sqrt(np.mean(r[mask] ** 2))), 1)) if mask.any() \
+            else dict(windows=0, bias_w=None, rmse_w=None)
+    for key, x in (('speed_kmh', mean[2] * 3.6), ('grade_pct', mean[3] * 100.0)):
+        groups[key] = {f"{'' if lo is None else f'{lo:g}'}..{'' if hi is None else f'{hi:g}'}":
+                       stats((x >= (-np.inf if lo is None else lo))
+                             & (x < (np.inf if hi is None else hi)))
+                       for lo, hi in RESIDUAL_BINS[key]}
+    if heading is not None:
+        bearing = np.degrees(np.arctan2(mean[4], mean[5])) % 360.0
+        sector = np.floor(((bearing + 22.5) % 360.0) / 45.0).astype(int)
+        groups['heading'] = {name: stats(sector == i) for i, name in enumerate(HEADING_SECTORS)}
+    quarter = np.minimum((4 * np.arange(len(r)) // len(r)), 3)
+    groups['time_quarter'] = {str(q + 1): stats(quarter == q) for q in range(4)}
+    return groups
+
+
 def config_with_fragments(config='bicycle', calibrations=(), overrides=()):
     """(base config name/path, override list, explicit keys) of config + fragments + --set.
 
@@ -407,6 +454,11 @@ def evaluate_loaded(ride, config='bicycle', overrides=(), max_gap_s=10.0, window
                             window_s)
         if cmp['windows']:
             cmp['drafting'] = _drafting(cfg, prep, out, meas, window_s, wind)
+            cmp['residuals'] = residual_breakdown(
+                out['t_s'], out['dt_s'], out['cyclist_power_estimated_w'], meas,
+                out['speed_mps'], out['slope_rad'],
+                None if prep.heading is None else tuple(
+                    _per_interval_mid(prep, h) for h in prep.heading), window_s)
             d = cmp['drafting']
             if d['below_solo_fraction'] >= DRAFT_WARNING_FRACTION:
                 warnings.append(
