@@ -22,11 +22,12 @@ Two estimators (numpy only):
   the given mass) and η (σ 0.01 around 0.976) because on a ride they trade off with C_rr and
   CdA; starts from the virtual-elevation values.
 
-Wind (eq. 2.5 relative air speed): with a steady wind of velocity (w_E, w_N) [m/s] (the
-direction the air moves to) and the unit vector of the track heading (u_E, u_N) from the
-positions, the along-track (tail) component is w = w_E u_E + w_N u_N and the drag term is
-½ ρ CdA (v − w)|v − w| (cross-wind yaw effects neglected), as in the virtual-elevation
-method with wind (Chung). :func:`fit_power` with ``heading=`` fits (w_E, w_N) with the other
+Wind ((2.2) and its note: the relative air speed v − w): with a steady wind of velocity
+(w_E, w_N) [m/s] (the direction the air moves to) and the unit vector of the track heading
+(u_E, u_N) from the positions, the along-track (tail) component is w = w_E u_E + w_N u_N
+and the drag term is ½ ρ CdA (v − w)|v − w| (cross-wind yaw effects neglected), as in the
+virtual-elevation method with wind (Chung). :func:`fit_power` with ``heading=`` fits
+(w_E, w_N) with the other
 parameters (weak prior σ ``wind_prior_mps`` around still air); :func:`wind_from_vector` and
 :func:`tail_wind` convert to/from the meteorological speed and direction the wind blows from.
 """
