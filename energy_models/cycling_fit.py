@@ -27,9 +27,9 @@ Wind ((2.2) and its note: the relative air speed v − w): with a steady wind of
 (u_E, u_N) from the positions, the along-track (tail) component is w = w_E u_E + w_N u_N
 and the drag term is ½ ρ CdA (v − w)|v − w| (cross-wind yaw effects neglected), as in the
 virtual-elevation method with wind (Chung). :func:`fit_power` with ``heading=`` fits
-(w_E, w_N) with the other
-parameters (weak prior σ ``wind_prior_mps`` around still air); :func:`wind_from_vector` and
-:func:`tail_wind` convert to/from the meteorological speed and direction the wind blows from.
+(w_E, w_N) with the other parameters (weak prior σ ``wind_prior_mps`` around still air);
+:func:`wind_from_vector` and :func:`tail_wind` convert to/from the meteorological speed and
+direction the wind blows from.
 """
 import numpy as np
 
