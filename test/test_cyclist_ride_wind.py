@@ -1,10 +1,11 @@
 """Wind in ``fit ride`` and ``ride --wind``: conventions, recovery on a real route, held-out use.
 
 The recovery test rides the route of the shipped real mountain-bike lap (its positions, speed,
-distance and fused elevation) with a known CdA, C_rr, mass and a steady wind, writes the
-power of an explicit energy balance into a FIT file, and checks that ``fit ride`` finds the
-wind (speed and direction), that scoring the held-out half with it beats still air, and that
-the automatic choice keeps it; on a ride in still air the automatic choice leaves it out.
+distance and fused elevation; recorded as a road ride) with a known CdA, C_rr, mass and a
+steady wind, writes the power of an explicit energy balance into a FIT file, and checks that
+``fit ride`` finds the wind (speed and direction), that scoring the held-out half with it
+beats still air, and that the automatic choice keeps it; on a ride in still air, and on a
+mountain-bike ride, the automatic choice leaves it out.
 """
 import json
 
@@ -19,7 +20,8 @@ from nodes.rides.readers import read_ride, write_fit
 
 G = 9.81
 RIDER_KG = 70.0
-TOTAL_KG = RIDER_KG + 13.0 + 1.5          # MTB bike mass + kit of the file defaults
+BIKE_KG = dict(road=9.0, mtb=13.0)        # bike masses of the file defaults (+ 1.5 kg kit)
+SUB_SPORT = dict(road=7, mtb=8)
 TRUE = dict(cda=0.40, crr=0.012, eta=0.976)
 
 
@@ -51,7 +53,7 @@ def test_track_heading_follows_the_positions():
     assert track_heading(np.full(len(s), np.nan), lon, s) is None
 
 
-def _route_ride(tmp_path, name, wind=None, seconds=2400, seed=0):
+def _route_ride(tmp_path, name, wind=None, seconds=2400, seed=0, bike='road'):
     """The shipped MTB lap's route and speeds with the power of a known rider and wind."""
     from nodes.common.config import share_dir
     real = read_ride(share_dir() / 'config' / 'rides' / 'mtb_lap_wahoo_power.fit')
@@ -63,14 +65,15 @@ def _route_ride(tmp_path, name, wind=None, seconds=2400, seed=0):
     t, v = prep.t_s, prep.speed_mps
     a = np.gradient(v, t)
     w = None if wind is None else tail_wind(wind[0], wind[1], prep.heading)
-    p = crank_power((TRUE['cda'], TRUE['crr'], TOTAL_KG, TRUE['eta']), v, a, prep.slope_rad,
+    total_kg = RIDER_KG + BIKE_KG[bike] + 1.5
+    p = crank_power((TRUE['cda'], TRUE['crr'], total_kg, TRUE['eta']), v, a, prep.slope_rad,
                     1.25, 1.2, w)
     p = np.clip(p + np.random.default_rng(seed).normal(0.0, 5.0, len(p)), 0.0, None)
     idx = np.searchsorted(real.t_s, t)
     path = write_fit(tmp_path / name, t - t[0], speed_mps=v, distance_m=prep.distance_m,
                      elevation_m=prep.elevation_m, power_w=p,
                      cadence_rpm=np.where(p > 0, 85.0, 0.0), lat_deg=real.lat_deg[idx],
-                     lon_deg=real.lon_deg[idx], weight_kg=RIDER_KG)
+                     lon_deg=real.lon_deg[idx], weight_kg=RIDER_KG, sub_sport=SUB_SPORT[bike])
     return path
 
 
@@ -107,6 +110,15 @@ def test_automatic_wind_is_left_out_in_still_air(tmp_path):
     res = fit_ride(path, overrides=['bicycle.altitude_lag_s=0'])
     assert not res['wind']['used'] and res['wind']['inner_rmse_w'] is not None
     assert res['held_out']['calibrated']['rmse_w'] < 12.0
+
+
+def test_automatic_wind_is_left_out_on_a_mountain_bike_trail(tmp_path):
+    from nodes.rides.calibrate import fit_ride
+    path = _route_ride(tmp_path, 'trail.fit', wind=(4.0, 240.0), seconds=1200, bike='mtb')
+    fixed = ['bicycle.altitude_lag_s=0']
+    auto = fit_ride(path, overrides=fixed)
+    assert not auto['wind']['used'] and 'mtb' in auto['wind']['reason']
+    assert fit_ride(path, overrides=fixed, wind='on')['wind']['used']      # on demand
 
 
 def test_ride_with_a_known_wind(tmp_path, capsys):

@@ -59,6 +59,7 @@ MIN_RIDER_KG = 45.0            # lower bound of an unknown adult rider
 WIND_MODES = ('auto', 'on', 'off')
 WIND_KEEP_RATIO = 0.95         # auto: the wind must cut the inner held-out RMSE by 5 %
 WIND_INNER_FRACTION = 0.5      # auto: inner split of the fitted part (fit | score)
+WIND_SHELTERED_TYPES = ('mtb',)  # auto: no wind on trails (overfits there: docs/cycling.md)
 
 
 def fit_altitude_lag(fit_at, has_elevation, grid=LAG_GRID_S, default_s=ALTITUDE_LAG_S):
@@ -87,7 +88,8 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
     ``path``: a ride file or a :class:`~nodes.rides.readers.Ride` already read.
     ``wind``: 'off' (still air), 'on' (a steady wind fitted with the other parameters from
     the heading of the positions) or 'auto' (:func:`choose_wind`: the wind is kept only when
-    it predicts the later part of the fitted part better).
+    it predicts the later part of the fitted part better; never on a mountain-bike trail,
+    ``WIND_SHELTERED_TYPES``).
     """
     from nodes.rides.evaluate import evaluate_loaded
     ride = path if isinstance(path, Ride) else read_ride(path)
@@ -146,6 +148,9 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
         prep = prepare_ride(fit_part, altitude_lag_s=lag)
         if prep.heading is None:
             wind_res['reason'] = 'no positions: no heading for a wind'
+        elif wind == 'auto' and desc['bike_type'] in WIND_SHELTERED_TYPES:
+            wind_res['reason'] = (f"{desc['bike_type']}: trails are sheltered and turn every "
+                                  'few metres; no steady wind in auto (--wind on fits one)')
         else:
             kw = dict(window_s=window_s, rotating_mass_kg=m_rot, rho=rho,
                       mass_prior=(m0, mass_sigma), min_mass_kg=min_mass)
