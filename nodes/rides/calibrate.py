@@ -93,6 +93,7 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
     """
     from nodes.rides.evaluate import evaluate_loaded
     ride = path if isinstance(path, Ride) else read_ride(path)
+    path = ride.source if isinstance(path, Ride) else path
     if not ride.has_power:
         raise ValueError(f'{path}: no power meter data: fit ride needs measured power')
     cov = max(np.isfinite(ride.speed_mps).mean(), np.isfinite(ride.distance_m).mean())
