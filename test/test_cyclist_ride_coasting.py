@@ -165,6 +165,15 @@ def test_validation_table_counts_the_rides_that_meet_the_targets():
                  below_solo_fraction=0.12, solo_rmse_w=33.3)
     flat = dict(good, no_altitude=True)
     text = markdown([('A', good), ('B', bunch), ('C', flat), ('D', 'not available: x')], [])
-    assert 'Default RMSE ≤ 0.75 × naive and < 45 W: 2 of 3 rides' in text
-    assert 'calibrated second half < 25 W: 2 of 3' in text
+    # the ride without altitude is counted apart (flat road assumed: not assessable)
+    assert 'Default RMSE ≤ 0.75 × naive and < 45 W: 1 of 2 assessable rides' in text
+    assert 'calibrated second half < 25 W: 1 of 2' in text
+    assert 'Not assessable (1, not counted above): C: no altitude' in text
+    assert 'On all 3 rides: 2 and 2.' in text
+    # the floor (fit on the scored half itself) says on how many the 25 W target is reachable
+    good['second_half_floor_rmse_w'] = 15.0
+    bunch['second_half_floor_rmse_w'] = 45.0
+    text2 = markdown([('A', good), ('B', bunch)], [])
+    assert 'is below 25 W on 1 of them, and the calibration from the first half meets 25 W ' \
+        'on 1 of those 1' in text2 and '| 15.0 |' in text2
     assert '| 12 (33.3) |' in text and '| no altitude |' in text
