@@ -226,6 +226,20 @@ def peer_process(path, dbc):
     return 0
 
 
+def _process_env(tmp):
+    """Environment of the measured processes: this tree, a private DBC cache, bytecode kept.
+
+    An installed package has its modules compiled (pip and colcon write ``__pycache__``),
+    as python-can and cantools in site-packages have; with ``PYTHONDONTWRITEBYTECODE`` set,
+    every run of this tree would compile its modules again (about 0.1 s). The bytecode goes
+    to a private ``PYTHONPYCACHEPREFIX`` (written by the cold first run), not into the tree.
+    """
+    env = dict(os.environ, PYTHONPATH=str(REPO), XDG_CACHE_HOME=str(Path(tmp) / 'cache'),
+               PYTHONPYCACHEPREFIX=str(Path(tmp) / 'pycache'))
+    env.pop('PYTHONDONTWRITEBYTECODE', None)
+    return env
+
+
 def _timed(cmd, env, cpu):
     """Run ``cmd`` pinned to ``cpu``: (wall s, CPU s of the child, stdout) or raise."""
     before = os.times()
@@ -248,7 +262,7 @@ def bench_e2e(n, formats, repeat, tmp):
     dbc = CAN_DIR / 'ev_example.dbc'
     frames = synth.random_frames(load_dbc(dbc), n, seed=2, unknown=0.05)
     cpu = max(os.sched_getaffinity(0))
-    env = dict(os.environ, PYTHONPATH=str(REPO), XDG_CACHE_HOME=str(Path(tmp) / 'cache'))
+    env = _process_env(tmp)
     ours_cmd = [sys.executable, '-m', 'nodes.cli', 'can', 'decode']
     out = []
     for suffix in formats:
@@ -299,7 +313,7 @@ def bench_outputs(n, repeat, tmp):
     dbc = CAN_DIR / 'ev_example.dbc'
     frames = synth.random_frames(load_dbc(dbc), n, seed=2, unknown=0.05)
     cpu = max(os.sched_getaffinity(0))
-    env = dict(os.environ, PYTHONPATH=str(REPO), XDG_CACHE_HOME=str(Path(tmp) / 'cache'))
+    env = _process_env(tmp)
     path = Path(tmp) / 'out_bench.log'
     write_log(path, frames)
     cmd = [sys.executable, '-m', 'nodes.cli', 'can', 'decode', str(path), '--dbc', str(dbc),

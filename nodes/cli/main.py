@@ -27,13 +27,30 @@ class CliError(Exception):
     """A user error: printed as one line on stderr, exit code 2 (no traceback)."""
 
 
-def build_parser():
-    """Build the top-level parser with every available subcommand."""
+def build_parser(command=None):
+    """Build the top-level parser with every available subcommand.
+
+    ``command`` (the first word of the command line) builds only the sub-parser of the module
+    named after it (``can`` -> ``nodes.cli.cmd_can``) when that module defines it: a run
+    then imports and registers one subcommand, not all of them (the others are built as
+    usual for ``--help``, an unknown word or a command of another module).
+    """
+    if command and not command.startswith('-'):
+        module = 'nodes.cli.cmd_' + command.replace('-', '_')
+        if module in COMMANDS:
+            parser = _parser((module,))
+            if command in parser.sub.choices:
+                return parser
+    return _parser(COMMANDS)
+
+
+def _parser(modules):
     parser = argparse.ArgumentParser(
         prog='vehicle-energy',
         description='Vehicle energy estimation: simulate, evaluate bags, decode CAN logs.')
     sub = add_commands(parser, 'command', 'COMMAND')
-    for name in COMMANDS:
+    parser.sub = sub
+    for name in modules:
         try:
             module = importlib.import_module(name)
         except ImportError as exc:
@@ -58,8 +75,9 @@ def _register_unavailable(sub, module_name, exc):
 
 def main(argv=None):
     """Run the console script; returns the process exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(words[0] if words else None)
+    args = parser.parse_args(words)
     try:
         return int(args.func(args) or 0)
     except (CliError, ValueError, FileNotFoundError) as exc:
