@@ -1,6 +1,7 @@
 """Every python-can log format reads back into frame arrays with absolute timestamps."""
 import gzip
 import shutil
+import threading
 
 import numpy as np
 import pytest
@@ -184,3 +185,51 @@ def test_channel_filter(tmp_path):
     assert len(both) == 10
     assert len(one) == 5
     assert set(one.arbitration_id.tolist()) == {0x101, 0x103, 0x105, 0x107, 0x109}
+
+
+def test_threaded_reading_equals_serial_and_hands_over_the_readers_errors(tmp_path):
+    """``decode_log`` reads in a worker thread one block ahead; nothing else changes."""
+    from nodes.can import textlog
+    from nodes.can.offline import prefetch
+    db = load_dbc(CAN_DIR / 'j1939_minimal.dbc')
+    bound = load_map(CAN_DIR / 'j1939_map.yaml').bind(db)
+    traffic = synth.j1939_drive(db, duration_s=6.0)
+    path = tmp_path / 'drive.log'
+    _write(path, traffic.messages())
+    with open(path, 'a') as handle:
+        handle.write('(1700000000.5) can0 garbled\n')
+    saved = textlog.BLOCK_BYTES
+    textlog.BLOCK_BYTES = 4096                              # many blocks, many hand-overs
+    try:
+        serial = decode_log(path, db, bound, chunk_frames=97, threads=False)
+        threaded = decode_log(path, db, bound, chunk_frames=97)
+    finally:
+        textlog.BLOCK_BYTES = saved
+    assert threaded.summary() == serial.summary()
+    assert threaded.log.bad_lines == 1
+    for topic, (t, v) in serial.topics.items():
+        np.testing.assert_array_equal(threaded.topics[topic][0], t)
+        np.testing.assert_array_equal(threaded.topics[topic][1], v)
+
+    def failing():
+        yield 1
+        yield 2
+        raise ZeroDivisionError('reader failed')
+    got = []
+    with pytest.raises(ZeroDivisionError, match='reader failed'):
+        for item in prefetch(failing()):
+            got.append(item)
+    assert got == [1, 2]
+    produced = []
+
+    def endless():
+        k = 0
+        while True:
+            produced.append(k)
+            yield k
+            k += 1
+    items = prefetch(endless(), depth=2)
+    assert [next(items), next(items)] == [0, 1]
+    items.close()                                           # the consumer stops early
+    assert all(t.name != 'can-log-reader' for t in threading.enumerate())
+    assert len(produced) <= 6                               # the worker stopped as well

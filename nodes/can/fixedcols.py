@@ -12,7 +12,8 @@ import re
 
 import numpy as np
 
-from nodes.can.textscan import _to_int, exact_quotient, gather
+from nodes.can import swar
+from nodes.can.textscan import exact_quotient, gather
 
 #: byte -> class: 0 word character ([0-9A-Za-z_+/=] and non-ASCII), 1 blank, else the byte.
 _CLASS = np.arange(256, dtype=np.uint8)
@@ -20,7 +21,7 @@ _CLASS[list(b'0123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ_')]
 _CLASS[128:] = 0
 _CLASS[[ord('+'), ord('/'), ord('=')]] = 0          # base64 text (CSV data) is one field
 _CLASS[[9, 11, 12, 13, 32]] = 1
-_TWO53 = float(2 ** 53)
+_TWO53 = np.uint64(2 ** 53)
 #: Smallest group worth a matrix (fewer rows go to the token parser).
 MIN_ROWS = 32
 _TOKEN = re.compile(rb'\S+')
@@ -84,7 +85,12 @@ class Group:
         return [m.span() for m in _TOKEN.finditer(self.text)]
 
     def digits(self, lo, hi):
-        """Decimal ``D.F`` in columns [lo, hi) (dot where the layout has it) -> (float, ok)."""
+        """Decimal ``D.F`` in columns [lo, hi) (dot where the layout has it) -> (float, ok).
+
+        The digits are read eight at a time as 64-bit words (:mod:`nodes.can.swar`) into the
+        exact integer ``DF``; below 2**53 the division by the exact power of ten rounds as
+        ``float()`` does, above it :func:`~nodes.can.textscan.exact_quotient` decides.
+        """
         dot = self.text.find(b'.', lo, hi)
         spans = [(lo, hi)] if dot < 0 else [(lo, dot), (dot + 1, hi)]
         n_digits = sum(b - a for a, b in spans)
@@ -92,24 +98,16 @@ class Group:
         if n_digits == 0 or n_digits > 18:
             return np.zeros(n), np.zeros(n, dtype=bool)
         frac = 0 if dot < 0 else hi - dot - 1
-        if n_digits <= 16:
-            # The digits as one integer by float64 products and sums: exact while below 2**53
-            # (always for 15 digits; checked for 16, e.g. POSIX seconds with microseconds),
-            # and the integer over an exact power of ten then rounds as float() does.
-            value, ok = np.zeros(n), np.ones(n, dtype=bool)
-            for a, b in spans:
-                if b > a:
-                    d, good = dec_digits(self.mat[:, a:b])
-                    ok &= good
-                    value = value * 10.0 ** (b - a) + d.astype(np.float64) @ (
-                        10.0 ** np.arange(b - a - 1, -1, -1))
-            if n_digits <= 15 or not (value[ok] >= _TWO53).any():
-                return value / 10.0 ** frac, ok
-        m = self.mat[:, lo:hi] if dot < 0 else np.concatenate(
-            [self.mat[:, lo:dot], self.mat[:, dot + 1:hi]], axis=1)
-        d, ok = dec_digits(m)
-        value, good = exact_quotient(_to_int(d), frac)
-        return value, ok & good
+        value, ok = np.zeros(n, dtype=np.uint64), np.ones(n, dtype=bool)
+        for a, b in spans:
+            if b > a:
+                part, good = swar.column_digits(self.mat, a, b)
+                value = value * np.uint64(10 ** (b - a)) + part
+                ok &= good
+        if not (value >= _TWO53).any():
+            return value.astype(np.float64) / 10.0 ** frac, ok
+        out, good = exact_quotient(value.astype(np.int64), frac)
+        return out, ok & good
 
     def hex(self, lo, hi):
         """Hex number in columns [lo, hi) (at most 13 digits) -> (float64 exact value, ok)."""

@@ -110,17 +110,66 @@ def decode_frames(frames, database, bound_map=None, source_address=None):
 
 
 def decode_log(path, database, bound_map=None, source_address=None, channel=None,
-               chunk_frames=CHUNK_FRAMES, reader='auto'):
+               chunk_frames=CHUNK_FRAMES, reader='auto', threads=True):
     """Read and decode a log file in chunks of ``chunk_frames`` (bounded memory).
 
     Bad lines are skipped and counted, damage is read up to (see :mod:`nodes.can.logs`);
-    the result's ``log`` says what was met.
+    the result's ``log`` says what was met. With ``threads`` the file is read in a worker
+    thread, one block ahead of the decoder (:func:`prefetch`); the result is the same.
     """
     report = LogReport()
-    result = decode_chunks(iter_frame_chunks(path, channel, chunk_frames, report, reader),
-                           database, bound_map, source_address)
+    chunks = iter_frame_chunks(path, channel, chunk_frames, report, reader)
+    result = decode_chunks(prefetch(chunks) if threads else chunks, database, bound_map,
+                           source_address)
     result.log = report
     return result
+
+
+def prefetch(items, depth=2):
+    """Yield ``items`` (an iterator) produced by a worker thread at most ``depth`` ahead.
+
+    The log reader and the decoder are numpy code that releases the GIL for its array loops,
+    so on a machine with a free core the next block is parsed while this one is decoded. An
+    exception of the reader is raised here, in the consumer, with its traceback; when the
+    consumer stops early, the worker stops after the item it is producing.
+    """
+    import queue
+    import threading
+    out = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(entry):
+        while not stop.is_set():
+            try:
+                out.put(entry, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work():
+        try:
+            for item in items:
+                if not put((True, item)):
+                    return
+            put((True, done))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer and raised there
+            put((False, exc))
+
+    worker = threading.Thread(target=work, name='can-log-reader', daemon=True)
+    worker.start()
+    try:
+        while True:
+            good, item = out.get()
+            if not good:
+                raise item
+            if item is done:
+                return
+            yield item
+    finally:
+        stop.set()
+        worker.join()
 
 
 def _long_table(series):
