@@ -29,7 +29,6 @@ import json
 import os
 from pathlib import Path
 
-from nodes.common.outputs import OutputError, write_text
 
 #: Version of the stored table layout; part of the key and checked in every entry.
 FORMAT_VERSION = 1
@@ -282,6 +281,7 @@ def load_cached(path, warn=None, cache=True, directory=None):
         info.status, info.entry = 'uncacheable', None
         return _with_info(database, info)
     info.status = 'miss'
+    from nodes.common.outputs import OutputError, write_text    # a miss only (tempfile, shutil)
     try:
         write_text(directory / entry.name, to_json(compiled, key))      # temp file + rename
     except (OSError, OutputError) as exc:

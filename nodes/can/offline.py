@@ -9,7 +9,6 @@ from nodes.can import stats
 from nodes.can.decode import Decoder, merge_decoded
 from nodes.can.logreport import LogReport
 from nodes.can.logs import iter_frame_chunks
-from nodes.can.signal_map import TopicMapper
 
 #: Frames read and decoded at once by :func:`decode_log`.
 CHUNK_FRAMES = 250_000
@@ -84,7 +83,10 @@ def decode_chunks(chunks, database, bound_map=None, source_address=None):
     (J1939 transport sessions, reference torque and product factors carry over).
     """
     decoder = Decoder(database, source_address=source_address)
-    mapper = TopicMapper(bound_map) if bound_map is not None else None
+    mapper = None
+    if bound_map is not None:
+        from nodes.can.signal_map import TopicMapper
+        mapper = TopicMapper(bound_map)
     decoded, topics = {}, []
     start = end = None
     for frames in chunks:
