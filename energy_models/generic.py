@@ -60,7 +60,7 @@ import math
 import numpy as np
 
 from .constants import LB_KG, MPH_MPS, RPM_RADPS
-from .params import ConfigError, FLOAT, INT, Param, REQUIRED, STR
+from .params import BOOL, ConfigError, FLOAT, INT, Param, REQUIRED, STR
 
 # ------------------------------------------------------------------ parameters
 
@@ -93,6 +93,11 @@ PARAMETERS = (
           'generic engine: geometric compression ratio (the expansion ratio of an '
           'Atkinson/Miller engine); scales e by the fuel-air Otto efficiency (W4); 0 = the '
           'typical ratio the constants were tuned on', allow_zero=True),
+    Param('engine.atkinson', BOOL, False,
+          description='generic engine: late intake valve closing at part load (Atkinson/'
+                      'Miller valve timing, e.g. Toyota Dynamic Force, Mazda Skyactiv-G): '
+                      'the part-load pumping mep (W5) is cut by '
+                      'EngineConstants.atkinson_pumping_reduction'),
     Param('engine.fmep_scale', FLOAT, 1.0, '-', 0.3, 3.0,
           'generic engine: factor on the friction mean effective pressure (W2)'),
     Param('gearbox.model', STR, 'ratios', choices=('ratios', 'generic'),
@@ -163,7 +168,8 @@ class EngineConstants:
     e_speed_slope_per_krpm: c_e of (W3); high_load_fraction, high_load_fuel_factor: the
     engine's high-load term (off at factor 0); hot_start_fraction: see
     :func:`hot_start_fuel_j`; otto_kappa, typical_compression_*: see
-    :func:`compression_efficiency_factor`.
+    :func:`compression_efficiency_factor`; pumping_mep_pa, pumping_imep_ref_pa,
+    atkinson_pumping_reduction: see :func:`atkinson_willans`.
     """
 
     e_gasoline: float = 0.4721
@@ -195,6 +201,9 @@ class EngineConstants:
     otto_kappa: float = 1.3
     typical_compression_natural: float = 11.0
     typical_compression_turbo: float = 10.0
+    pumping_mep_pa: float = 80e3
+    pumping_imep_ref_pa: float = 1.1e6
+    atkinson_pumping_reduction: float = 0.5
 
 
 ENGINE_CONSTANTS = EngineConstants()
@@ -240,6 +249,33 @@ def compression_efficiency_factor(compression_ratio, aspiration='natural', const
     return otto(compression_ratio) / otto(ref)
 
 
+def atkinson_willans(e, fmep, constants=None):
+    """Willans slope and fmep (W1) of an engine with late intake valve closing (W5).
+
+    A throttled spark-ignition engine pumps against its manifold vacuum; the pumping mep
+    falls about linearly from ``pumping_mep_pa`` p_p at no load to 0 where the throttle
+    is open, at indicated mep ``pumping_imep_ref_pa`` i_r (Heywood 1988, ch. 13: about
+    0.5-0.8 bar at light load; a 1 bar intake gives i_r ≈ 11 bar)::
+
+        pmep = p_p (1 − imep / i_r),  imep = bmep + fmep
+
+    The constants' fmep (W2) carries it (tuned on engines without the feature). Closing the
+    intake valve late controls the load with less throttling and cuts this part-load pumping
+    work by a share r = ``atkinson_pumping_reduction`` (0.5: Saunders & Abdul-Wahab, SAE
+    890677, measured up to 13 % lower part-load BSFC from delayed intake closing alone).
+    The fuel mep (bmep + fmep − r pmep)/e is again affine in bmep::
+
+        e_A = e / (1 + q),  fmep_A = fmep − r p_p / (1 + q),  q = r p_p / i_r      (W5)
+
+    (less fuel at low load, the same at the open throttle, imep = i_r). Returns (e_A, fmep_A)
+    for scalars or arrays of fmep.
+    """
+    c = constants or ENGINE_CONSTANTS
+    rp = c.atkinson_pumping_reduction * c.pumping_mep_pa
+    q = rp / c.pumping_imep_ref_pa
+    return e / (1.0 + q), fmep - rp / (1.0 + q)
+
+
 def default_rated_speed(fuel='gasoline', aspiration='natural', constants=None):
     """Typical speed of rated power [rad/s] by fuel and aspiration."""
     return getattr(constants or ENGINE_CONSTANTS, f'rated_rpm_{fuel}_{aspiration}') * RPM_RADPS
@@ -265,7 +301,7 @@ def rated_speed(rated_power_w, displacement_l, fuel='gasoline', aspiration='natu
 def generic_engine(rated_power_w, displacement_l, fuel='gasoline', aspiration='natural',
                    rated_speed_radps=0.0, cylinders=0, idle_speed_radps=IDLE_RADPS,
                    willans_efficiency=0.0, fmep_scale=1.0, constants=None,
-                   compression_ratio=0.0):
+                   compression_ratio=0.0, atkinson=False):
     """Willans coefficients (2.24) and full-load curve (2.25)/(2.26) from specifications.
 
     Returns a dict of ``engine.*`` parameter values: k_e0..k_e4, full_load_model and its
@@ -281,6 +317,7 @@ def generic_engine(rated_power_w, displacement_l, fuel='gasoline', aspiration='n
     bmep_r = 4.0 * math.pi * rated_power_w / (vd * w_r)
     e = willans_efficiency or ((c.e_diesel if fuel == 'diesel' else c.e_gasoline)
                                - c.e_bmep_slope_per_mpa * max(0.0, bmep_r / 1e6 - 1.0))
+    e_knock = e                   # the slope at the knock limit: no gain from compression
     if compression_ratio and not willans_efficiency and fuel == 'gasoline':
         e *= compression_efficiency_factor(compression_ratio, aspiration, c)
     s = stroke_m(displacement_l, cylinders, c.bore_stroke)
@@ -291,6 +328,9 @@ def generic_engine(rated_power_w, displacement_l, fuel='gasoline', aspiration='n
     e_w = e * np.clip(1.0 + c.e_speed_slope_per_krpm * (w / RPM_RADPS - 2000.0) / 1000.0,
                       0.5, 1.5)
     f = fmep_pa(w, s, c, fuel, fmep_scale, bmep_r, displacement_l / z)
+    if atkinson and fuel == 'gasoline':                     # late intake closing (W5)
+        e_w, f = atkinson_willans(e_w, f, c)
+        e = atkinson_willans(e, 0.0, c)[0]
     b, a = np.polyfit(w, f / e_w, 1)
     k3, k2 = np.polyfit(w, 1.0 / e_w, 1) if c.e_speed_slope_per_krpm else (0.0, 1.0 / e)
     k = vd / (4.0 * math.pi)
@@ -298,8 +338,12 @@ def generic_engine(rated_power_w, displacement_l, fuel='gasoline', aspiration='n
            'engine.k_e3': float(k3), 'engine.k_e4': 0.0,
            'engine.max_speed_radps': c.max_speed_factor * w_r}
     if c.high_load_fuel_factor:
+        # above T_e,η the spark is knock-limited and the throttle open: the torque there
+        # costs (1 + f)/e_knock whatever the compression ratio (W4) or the valve timing
+        # (W5) did to the part-load slope e, so f = (1 + f_0) e / e_knock − 1
         out.update({'engine.high_load_fraction': c.high_load_fraction,
-                    'engine.high_load_fuel_factor': c.high_load_fuel_factor})
+                    'engine.high_load_fuel_factor':
+                        (1.0 + c.high_load_fuel_factor) * e / e_knock - 1.0})
     t_r = rated_power_w / w_r
     wi = idle_speed_radps
     if aspiration == 'turbo':
@@ -763,7 +807,8 @@ def derived_values(values):
             get('engine.rated_power_w'), get('engine.displacement_l'), get('engine.fuel'),
             get('engine.aspiration'), get('engine.rated_speed_radps'), get('engine.cylinders'),
             get('engine.idle_speed_radps'), get('engine.willans_efficiency'),
-            get('engine.fmep_scale'), compression_ratio=get('engine.compression_ratio')))
+            get('engine.fmep_scale'), compression_ratio=get('engine.compression_ratio'),
+            atkinson=get('engine.atkinson')))
         if 'engine.max_speed_radps' in values and get('engine.max_speed_radps') != \
                 _schema()['engine.max_speed_radps'].default:
             out.pop('engine.max_speed_radps')        # an explicit limit wins
@@ -869,7 +914,7 @@ __all__ = ['PARAMETERS', 'EngineConstants', 'GearboxConstants', 'generic_engine'
            'generic_gearbox', 'generic_motor', 'MotorConstants', 'motor_base_speed',
            'motor_efficiency_grid', 'generic_battery', 'gear_ratios',
            'top_overall_ratio', 'fmep_pa', 'stroke_m', 'default_rated_speed',
-           'cold_start_fuel_j', 'hot_start_fuel_j',
+           'cold_start_fuel_j', 'hot_start_fuel_j', 'atkinson_willans',
            'epa_equivalent_test_weight_lb', 'epa_loaded_vehicle_weight_lb', 'epa_test_mass_kg',
            'derive', 'derived_values', 'check_generic', 'explain', 'format_explain',
            'with_constants']

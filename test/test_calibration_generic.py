@@ -292,3 +292,90 @@ def test_generic_derivation_overrides_and_errors():
                                             'engine.k_e0': 30.0, 'engine.k_e1': 0.05,
                                             'engine.k_e2': 2.5, 'gearbox.ratios': [1.0],
                                             'gearbox.final_drive': 3.0})) == []
+
+
+def _fuel(d, torque_nm, omega):
+    """Fuel power of a derived engine with its high-load term (Engine.fuel_power)."""
+    from energy_models.engine import Engine
+    model = d['engine.full_load_model']
+    idx = range(5, 8) if model == 'natural' else range(8, 13)
+    eng = Engine(Willans(*(d[f'engine.k_e{i}'] for i in range(5))), 700 * RPM, 1100 * RPM,
+                 d['engine.max_speed_radps'], model, tuple(d[f'engine.k_e{i}'] for i in idx),
+                 high_load_fraction=d.get('engine.high_load_fraction', 1.0),
+                 high_load_fuel_factor=d.get('engine.high_load_fuel_factor', 0.0))
+    return float(eng.fuel_power(torque_nm, omega)), eng
+
+
+def test_compression_ratio_gains_at_part_load_not_at_the_knock_limit():
+    """(W4): e scaled by the Otto ratio; the torque above T_e,η costs what it did."""
+    base = generic.generic_engine(151e3, 2.487, cylinders=4)
+    cr13 = generic.generic_engine(151e3, 2.487, cylinders=4, compression_ratio=13.0)
+    c = generic.ENGINE_CONSTANTS
+    otto = (1 - 13.0 ** (1 - c.otto_kappa)) / (1 - 11.0 ** (1 - c.otto_kappa))   # by hand
+    assert base['engine.k_e2'] / cr13['engine.k_e2'] == pytest.approx(otto, rel=1e-9)
+    assert 1.04 < otto < 1.05                                   # +4.6 % on e at 13:1
+    # the high-load term: (1 + f)/e is the same (knock-limited spark, no gain there)
+    assert (1 + cr13['engine.high_load_fuel_factor']) * cr13['engine.k_e2'] == pytest.approx(
+        (1 + base['engine.high_load_fuel_factor']) * base['engine.k_e2'], rel=1e-9)
+    w = 3000 * RPM
+    pf_b, eng = _fuel(base, 20.0, w)
+    pf_c, _ = _fuel(cr13, 20.0, w)
+    assert pf_c == pytest.approx(pf_b / otto, rel=1e-9)        # part load: all of it
+    t_hi = float(eng.max_torque(w))                             # full load: less than that
+    hi_b, _ = _fuel(base, t_hi, w)
+    hi_c, _ = _fuel(cr13, t_hi, w)
+    marginal = (1 + c.high_load_fuel_factor) * base['engine.k_e2'] * w   # dP_f/dT above T_η
+    t_eta = c.high_load_fraction * t_hi
+    lo_b, _ = _fuel(base, t_eta, w)
+    lo_c, _ = _fuel(cr13, t_eta, w)
+    assert hi_b - lo_b == pytest.approx(marginal * (t_hi - t_eta), rel=1e-9)
+    assert hi_c - lo_c == pytest.approx(hi_b - lo_b, rel=1e-9)
+    assert generic.generic_engine(151e3, 2.487, cylinders=4, compression_ratio=11.0) == base
+
+
+def test_atkinson_cuts_part_load_pumping_and_nothing_at_the_open_throttle():
+    """(W5) against the pumping-mep line by hand: Δ fuel mep = r p_p (1 − imep/i_r)/e."""
+    disp, c = 2.487, generic.ENGINE_CONSTANTS
+    base = generic.generic_engine(151e3, disp, cylinders=4)
+    atk = generic.generic_engine(151e3, disp, cylinders=4, atkinson=True)
+    vd = disp * 1e-3
+    k = vd / (4 * math.pi)
+    e = 1.0 / base['engine.k_e2']
+    r, p_p, i_r = c.atkinson_pumping_reduction, c.pumping_mep_pa, c.pumping_imep_ref_pa
+    for rpm in (1200, 2000, 3000):
+        w = rpm * RPM
+        fmep = (base['engine.k_e0'] + base['engine.k_e1'] * w) * e / k    # (2.24) → (W1)
+        for bmep in (0.0, 2e5, 5e5):
+            t = bmep * k
+            imep = bmep + fmep
+            saved = r * p_p * (1 - imep / i_r) / e * k * w             # pumping work saved
+            pf_b = float(Willans(base['engine.k_e0'], base['engine.k_e1'],
+                                 base['engine.k_e2']).fuel_power(t, w))
+            pf_a = float(Willans(atk['engine.k_e0'], atk['engine.k_e1'],
+                                 atk['engine.k_e2']).fuel_power(t, w))
+            assert pf_b - pf_a == pytest.approx(saved, rel=1e-6)
+        t_open = (i_r - fmep) * k                                   # throttle open: equal
+        assert float(Willans(atk['engine.k_e0'], atk['engine.k_e1'], atk['engine.k_e2'])
+                     .fuel_power(t_open, w)) == pytest.approx(float(Willans(
+                         base['engine.k_e0'], base['engine.k_e1'], base['engine.k_e2'])
+                         .fuel_power(t_open, w)), rel=1e-9)
+    # at 2 bar and 2000 rpm about 7 %, within the up-to-13 % of delayed intake closing
+    w, t = 2000 * RPM, 2e5 * k
+    gain = 1 - _fuel(atk, t, w)[0] / _fuel(base, t, w)[0]
+    assert 0.05 < gain < 0.13
+    # above T_e,η the torque costs what it did (the term follows e)
+    assert (1 + atk['engine.high_load_fuel_factor']) * atk['engine.k_e2'] == pytest.approx(
+        (1 + base['engine.high_load_fuel_factor']) * base['engine.k_e2'], rel=1e-9)
+    e_a, f_a = generic.atkinson_willans(0.4, 1.5e5)
+    q = r * p_p / i_r
+    assert (e_a, f_a) == pytest.approx((0.4 / (1 + q), 1.5e5 - r * p_p / (1 + q)))
+    # a config input of the generic engine; a diesel has no throttle: unchanged
+    values = {'vehicle.powertrain': 'icev', 'engine.model': 'generic',
+              'engine.rated_power_w': 151e3, 'engine.displacement_l': disp,
+              'engine.cylinders': 4, 'engine.atkinson': True, 'gearbox.model': 'generic'}
+    cfg = validate_config(values)
+    assert cfg['engine.k_e0'] == pytest.approx(
+        generic.generic_engine(151e3, disp, cylinders=4, atkinson=True,
+                               idle_speed_radps=cfg['engine.idle_speed_radps'])['engine.k_e0'])
+    assert generic.generic_engine(110e3, 2.0, 'diesel', 'turbo', atkinson=True) == \
+        generic.generic_engine(110e3, 2.0, 'diesel', 'turbo')
