@@ -106,6 +106,20 @@ def test_dyno_comparison_on_the_measured_trace():
         assert abs(r['error']) < 0.25 and r['r_10s'] > 0.9
 
 
+def test_dyno_spec_sheet_facts_save_at_part_load():
+    """13:1 and late intake closing: UDDS/HWFET totals within 5 %, US06 barely moved."""
+    from nodes.validation import dyno
+    traces = dyno.load_traces()
+    listed = {r['test']: r for r in dyno.compare(traces)}
+    spec = {r['test']: r for r in dyno.compare(traces, overrides=dyno.SPEC_SHEET)}
+    for test in ('61811011', '61811012', '61811013'):
+        assert abs(spec[test]['error']) < 0.05, test
+    saved = {k: 1 - spec[k]['fuel_model_l'] / listed[k]['fuel_model_l'] for k in spec}
+    assert all(v > 0 for v in saved.values())
+    assert saved['61811014'] < 0.75 * saved['61811012']   # the open throttle gains least
+    assert spec['61811012']['r_1s'] >= listed['61811012']['r_1s'] - 0.01
+
+
 def test_soak_intervals_only_long_standstills():
     from nodes.validation.dyno import soak_intervals
     t = np.arange(0.0, 1001.0)
@@ -137,6 +151,10 @@ def test_validate_cli_dyno_json_and_errors(capsys, tmp_path):
     assert main(['validate', 'dyno', '--json']) == 0
     out = json.loads(capsys.readouterr().out)
     assert {r['test'] for r in out} == {'61811011', '61811012', '61811013', '61811014'}
+    assert main(['validate', 'dyno', '--json', '--spec-sheet']) == 0
+    spec = {r['test']: r for r in json.loads(capsys.readouterr().out)}
+    listed = {r['test']: r for r in out}
+    assert all(spec[k]['fuel_model_l'] < listed[k]['fuel_model_l'] for k in spec)
     assert main(['validate', 'bev', '--plot', str(tmp_path / 'x.txt')]) == 2
     err = capsys.readouterr().err
     assert err.startswith('vehicle-energy validate: error:') and err.count('\n') == 1

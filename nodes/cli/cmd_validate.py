@@ -33,6 +33,9 @@ def register(subparsers):
         q.set_defaults(func=_list_command(name))
     q = sub.add_parser('dyno', help='per-second fuel against ANL D3 dynamometer traces')
     q.add_argument('--json', action='store_true', help='results as JSON')
+    q.add_argument('--spec-sheet', action='store_true',
+                   help='add the engine spec-sheet facts the list lacks (13:1 compression, '
+                        'Atkinson part load: nodes.validation.dyno.SPEC_SHEET)')
     q.set_defaults(func=_dyno)
     q = sub.add_parser('all', help='every validation; --write rebuilds docs/validation.md')
     q.add_argument('--write', default='', metavar='PAGE.md',
@@ -84,7 +87,7 @@ def _list_command(name):
 
 def _dyno(args):
     from nodes.validation import dyno
-    results = dyno.compare()
+    results = dyno.compare(overrides=dyno.SPEC_SHEET if args.spec_sheet else None)
     if args.json:
         print(json.dumps([{k: v for k, v in r.items() if k != 'series'} for r in results],
                          indent=2))

@@ -68,7 +68,10 @@ def vehicle_row():
     raise LookupError(f'EPA row {EPA_ROW} not in {validate_epa.DATA.name}')
 
 
-SPEC_SHEET = {'engine.compression_ratio': 13.0}   # A25A-FKS (Toyota's published 13:1)
+# What the A25A-FKS spec sheet adds to the list's columns: Toyota's published 13:1
+# compression ratio and its intake cam (VVT-iE, electric) that closes the intake valve late
+# at part load (Atkinson cycle): engine.compression_ratio (W4), engine.atkinson (W5).
+SPEC_SHEET = {'engine.compression_ratio': 13.0, 'engine.atkinson': True}
 
 
 def compare(traces=None, row=None, overrides=None):

@@ -54,7 +54,7 @@ def epa_records(rows=None):
     """One record per gasoline vehicle of the EPA list (``split``: even rows trained on)."""
     def describe(i, row):
         return {'name': f"{row['make']} {row['model']}",
-                'class': row.get('vehicle_type', 'Car'),
+                'class': row.get('vehicle_type', 'Car'), 'make': row['make'].upper(),
                 'group': epa.KIND_LABEL[epa.gearbox_kind(row)], 'split': _split(i),
                 'detail': f"{row['displacement_l']} L, {row['rated_hp']} hp, "
                           f"{row['gears']} {row['transmission_code']}"}
@@ -204,6 +204,33 @@ def feature_bound(rows, records):
     return linear_bound(cols, [x for _, x in pairs])
 
 
+def neighbour_bound(rows, records):
+    """Held-out mean |error| left after copying the error of the nearest training vehicle.
+
+    Nearest in the standardised list columns (displacement, specific power, power/weight,
+    test weight, cylinders, N/V, gears, targets A, B and C): a model that knew everything
+    the columns say about a vehicle's family could do about this well. Returns (before,
+    after, share of neighbours of the same make).
+    """
+    pairs = [(r, x) for r, x in zip(rows, records) if 'udds_err' in x]
+    rs = [r for r, _ in pairs]
+    recs = [x for _, x in pairs]
+    kw_l = _column(rs, 'rated_hp') / _column(rs, 'displacement_l')
+    cols = [_column(rs, 'displacement_l'), kw_l, _column(rs, 'rated_hp') / _column(rs, 'etw_lb')]
+    cols += [_column(rs, k) for k in ('etw_lb', 'cylinders', 'nv_ratio', 'gears',
+                                      'target_a_lbf', 'target_b_lbf_per_mph',
+                                      'target_c_lbf_per_mph2')]
+    x = np.column_stack([_std(c) for c in cols])
+    err = np.array([[r['udds_err'], r['hwfet_err']] for r in recs])
+    train = np.array([r['split'] == 'training' for r in recs])
+    ti, hi = np.flatnonzero(train), np.flatnonzero(~train)
+    d2 = ((x[hi, None, :] - x[None, ti, :]) ** 2).sum(-1)
+    nn = ti[np.argmin(d2, axis=1)]
+    same = np.mean([recs[i]['make'] == recs[j]['make'] for i, j in zip(hi, nn)])
+    return (float(np.abs(err[hi]).mean()), float(np.abs(err[hi] - err[nn]).mean()),
+            float(same))
+
+
 def bev_feature_bound(rows, records):
     """:func:`linear_bound` of the BEV errors on the list's columns.
 
@@ -255,8 +282,33 @@ def dyno_notes(results):
             'about a second later than the model enters it. The totals follow the list: '
             'its four rows of the front-wheel-drive 2.5 L Camry come out 9-12 % pessimistic '
             'in the city and 8-11 % on the highway as well (an efficient engine among the '
-            'list\'s cars of its size and power); the compression ratio of its spec sheet '
-            'removes about half of it.')
+            'list\'s cars of its size and power); its spec sheet removes most of it (above).')
+
+
+def spec_notes(listed, spec, cr_only):
+    """Paragraph under the spec-sheet table: each fact's share and the idle it gives."""
+    def errs(res):
+        return ' / '.join(f"{100 * r['error']:+.1f}" for r in res)
+    idle = [r['idle_measured_cm3ps'] for r in spec]
+    us06 = next((r for r in spec if r['test'] == '61811014'), spec[-1])
+    t, v_mph, _ = dyno.load_traces()[us06['test']]
+    _, model, meas = us06['series']
+    accel = np.diff(v_mph * dyno.MPH_MPS) / np.diff(t) > 0.3
+    dt = np.diff(t)
+    share = float(np.sum(((model - meas) * dt)[accel]) / np.sum((model - meas) * dt))
+    top = meas > np.percentile(meas, 90)
+    under = 1.0 - float(np.sum(model[top]) / np.sum(meas[top]))
+    return (f'Total fuel error per test ({" / ".join(r["test"] for r in listed)}): list '
+            f'columns alone {errs(listed)} %, with the compression ratio only '
+            f'{errs(cr_only)} %, with both {errs(spec)} %. The late intake closing saves '
+            'fuel where the engine is throttled (city, highway cruise) and nothing at the '
+            'open throttle. On US06 the seconds accelerating above 0.3 m/s² carry '
+            f'{100 * share:.0f} % of the shortfall (the 10 % of seconds of highest measured '
+            f'flow are {100 * under:.0f} % under: the real engine runs richer or faster '
+            'there than the map and shift schedule say). The same cut applied at idle gives '
+            f"{spec[0]['idle_model_cm3ps']:.3f} cm³/s against {min(idle):.3f}-"
+            f'{max(idle):.3f} measured: this engine does not idle on the late closing '
+            '(an idle-speed exception the affine map cannot express).')
 
 
 def plot_predicted_vs_measured(path, panels):
@@ -292,6 +344,9 @@ def page(plot_name=''):
     t0 = time.perf_counter()
     gas, ev = epa_records(), bev_records()
     dy = dyno.compare()
+    spec = dyno.compare(overrides=dyno.SPEC_SHEET)
+    cr_only = dyno.compare(overrides={'engine.compression_ratio':
+                                      dyno.SPEC_SHEET['engine.compression_ratio']})
     elapsed = time.perf_counter() - t0
     sg, se = summary(gas), summary(ev)
     held = [r for r in gas if r['split'] == 'held-out']
@@ -328,13 +383,21 @@ def page(plot_name=''):
               '**Worst 10** (largest |error| on either cycle)', '',
               worst_table(gas), '']
     fb = feature_bound(epa.load_rows(), gas)
+    nb = neighbour_bound(epa.load_rows(), gas)
     lines += ['**What the list\'s columns allow.** The best linear correction of the errors on '
               'every column the model uses (displacement, specific power, power/weight, test '
               'weight, cylinders, N/V, gears, turbo guess, targets A and C, transmission kind, '
               f'class), fitted in-sample, lowers the mean |error| only from {100 * fb[0]:.2f} '
               f'to {100 * fb[1]:.2f} %: the rest is technology the list does not name '
               '(stop-start, 48 V mild hybrids, converter and shift calibration, friction '
-              'reduction; the largest misses are makes, not sizes).', '']
+              'reduction; the largest misses are makes, not sizes). One factor per make '
+              f'(in-sample, not a model) would give {100 * make_bound(gas):.2f} %. Copying to '
+              'each held-out vehicle the error of its nearest training vehicle in those '
+              f'columns lowers the held-out mean |error| from {100 * nb[0]:.2f} to '
+              f'{100 * nb[1]:.2f} %, and {100 * nb[2]:.0f} % of those neighbours are of the '
+              'same make: the errors belong to vehicle families (other configurations of '
+              'the same car sit in the other half), not to a size, load or gearing trend a '
+              'physical term could follow.', '']
     not_rep = [r for r in gas + ev if 'error_text' in r]
     if not_rep:
         text = '; '.join(f"{r['name']} ({r['error_text']})" for r in not_rep)
@@ -380,8 +443,11 @@ def page(plot_name=''):
               '', 'The car of EPA list row 18-AV3A/1 built from its columns and driven on the '
               'measured dynamometer speed; fuel from the direct-injection flow meter.', '',
               dyno.report(dy), '',
-              'The same car with the one spec-sheet figure the list lacks, the compression '
-              'ratio of the A25A-FKS (13:1, `engine.compression_ratio`, (W4)):', '',
-              dyno.report(dyno.compare(overrides=dyno.SPEC_SHEET)), '',
+              'The same car with the two spec-sheet facts of its A25A-FKS engine the list '
+              'lacks: the compression ratio, 13:1 (`engine.compression_ratio`, (W4)), and '
+              'the late intake valve closing of its Atkinson-cycle part load '
+              '(`engine.atkinson: true`, (W5)):', '',
+              dyno.report(spec), '',
+              spec_notes(dy, spec, cr_only), '',
               dyno_notes(dy), '']
-    return '\n'.join(lines), {'gasoline': gas, 'bev': ev, 'dyno': dy}
+    return '\n'.join(lines), {'gasoline': gas, 'bev': ev, 'dyno': dy, 'dyno_spec': spec}
