@@ -4,9 +4,9 @@
 # below is a list column or a global constant of the validation (nodes/validation/epa.py,
 # vehicle_values); test_calibration_epa checks that this file is that model.
 # Measured (EPA, unadjusted): hot UDDS 34.5 mpg = 6.81 L/100 km (bags 3+2), HWFE 52.5 mpg =
-# 4.48 L/100 km. `vehicle-energy simulate` with this file gives 6.47 (hot UDDS) and
-# 4.52 L/100 km (HWFET)
-# (the validation adds the hot-start penalty of FTP bag 3 to the city figure: 6.63, −2.7 %).
+# 4.48 L/100 km. `vehicle-energy simulate` with this file gives 6.59 (hot UDDS) and
+# 4.54 L/100 km (HWFET)
+# (the validation adds the hot-start penalty of FTP bag 3 to the city figure: 6.75, −0.9 %).
 # `vehicle-energy simulate -c generic_sedan_epa --explain --cycle hwfet` shows what was derived.
 /**:
   ros__parameters:

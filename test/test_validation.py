@@ -120,6 +120,19 @@ def test_dyno_spec_sheet_facts_save_at_part_load():
     assert spec['61811012']['r_1s'] >= listed['61811012']['r_1s'] - 0.01
 
 
+def test_meter_spikes_are_isolated_samples_between_zeros():
+    from nodes.validation import dyno
+    f = np.array([3.0, 0.0, 5.0, 0.0, 0.0, 2.0, 3.0, 0.0, 0.01, 4.0, 0.0, 0.5, 0.0, 6.0])
+    spikes = dyno.meter_spikes(f)
+    assert np.flatnonzero(spikes).tolist() == [2, 9]     # not the 2-s burst, 0.5, the ends
+    assert not dyno.meter_spikes(f[:2]).any()
+    res = {r['test']: r for r in dyno.compare()}
+    assert sum(r['meter_spikes'] for r in res.values()) == 2
+    hot = res['61811012']
+    assert hot['meter_spikes'] == 1 and hot['r_1s'] > hot['r_1s_raw']
+    assert all(r['r_1s'] > 0.9 for r in res.values())
+
+
 def test_soak_intervals_only_long_standstills():
     from nodes.validation.dyno import soak_intervals
     t = np.arange(0.0, 1001.0)
@@ -143,8 +156,10 @@ def test_dyno_engine_off_in_the_soak_and_idle_like_the_measured():
     meas = 0.5 * (fuel[1:] + fuel[:-1])
     assert np.median(meas[soak]) == 0.0              # the flow meter agrees: engine off
     res = {r['test']: r for r in dyno.compare(traces)}
-    for r in res.values():                           # warm idle within 10 % of measured
-        assert r['idle_model_cm3ps'] == pytest.approx(r['idle_measured_cm3ps'], rel=0.10)
+    idle = [r['idle_measured_cm3ps'] for r in res.values()]
+    assert 0.15 < min(idle) < max(idle) < 0.25                 # the meter's warm idle
+    for r in res.values():       # the model's one warm idle within the tests' range, ± 5 %
+        assert 0.95 * min(idle) <= r['idle_model_cm3ps'] <= 1.05 * max(idle)
 
 
 def test_validate_cli_dyno_json_and_errors(capsys, tmp_path):

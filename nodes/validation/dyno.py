@@ -12,7 +12,9 @@ Tests: 61811011 cold-start UDDS, the 10-minute key-off soak (engine off in the m
 :func:`energy_models.generic.cold_start_fuel_j` is added once), 61811012 hot UDDS,
 61811013 two HWFETs, 61811014 two US06. Per test: total fuel (model / measured − 1), the
 Pearson correlation of the 1 s fuel rates and of their 10 s means, and the warm idle fuel
-(median of standstill seconds with fuel flowing, after the first 600 s).
+(median of standstill seconds with fuel flowing, after the first 600 s). Isolated flow-meter
+spikes (:func:`meter_spikes`) are set to zero for the correlations and counted
+(``r_1s_raw`` keeps them); the totals are the meter's as read.
 
 Usage: ``.venv/bin/python bench/validate_dyno.py``
 """
@@ -47,6 +49,22 @@ def soak_intervals(t_s, speed_mps, min_s=SOAK_MIN_S):
     for a, b in zip(edges[0::2], edges[1::2]):
         if t[b] - t[a] >= min_s:
             out[a:b] = True
+    return out
+
+
+def meter_spikes(fuel_cm3ps, min_cm3ps=1.0, zero_cm3ps=0.02):
+    """Samples of a fuel-flow trace that are isolated meter spikes (boolean mask).
+
+    A sample above ``min_cm3ps`` between two samples at or below ``zero_cm3ps``: an engine
+    does not go from fuel cut-off to that flow and back within two seconds (the shipped
+    traces hold two: 10.7 cm³/s for one second at 37 mph in a hot-UDDS deceleration, and
+    3.2 cm³/s at standstill in US06). The comparison replaces them by the zero of their
+    neighbours and counts them.
+    """
+    f = np.asarray(fuel_cm3ps, dtype=float)
+    out = np.zeros(len(f), dtype=bool)
+    if len(f) >= 3:
+        out[1:-1] = (f[1:-1] > min_cm3ps) & (f[:-2] <= zero_cm3ps) & (f[2:] <= zero_cm3ps)
     return out
 
 
@@ -91,12 +109,15 @@ def compare(traces=None, row=None, overrides=None):
         dt = o['dt_s']
         model = o['fuel_power_w'] * cm3_per_j                  # cm³/s per interval
         model = np.where(soak_intervals(t, v), 0.0, model)      # key-off soak
-        meas = 0.5 * (fuel[1:] + fuel[:-1])                     # the same intervals
+        raw = 0.5 * (fuel[1:] + fuel[:-1])                      # the same intervals
+        spikes = meter_spikes(fuel)
+        fuel = np.where(spikes, 0.0, fuel)
+        meas = 0.5 * (fuel[1:] + fuel[:-1])
         extra = 0.0
         if test == '61811011':
             extra = generic.cold_start_fuel_j(float(row['displacement_l'])) * cm3_per_j
         tot_model = float(np.sum(model * dt)) + extra
-        tot_meas = float(np.sum(meas * dt))
+        tot_meas = float(np.sum(raw * dt))                     # the meter as read
         n10 = len(model) // 10 * 10
         idle = (o['speed_mps'] == 0) & (o['t_s'] > 600) & (meas > 0.02)
         results.append({
@@ -105,6 +126,7 @@ def compare(traces=None, row=None, overrides=None):
             'fuel_measured_l': tot_meas / 1e3, 'fuel_model_l': tot_model / 1e3,
             'error': tot_model / tot_meas - 1.0,
             'r_1s': float(np.corrcoef(model, meas)[0, 1]),
+            'r_1s_raw': float(np.corrcoef(model, raw)[0, 1]), 'meter_spikes': int(spikes.sum()),
             'r_10s': float(np.corrcoef(model[:n10].reshape(-1, 10).mean(1),
                                        meas[:n10].reshape(-1, 10).mean(1))[0, 1]),
             'idle_measured_cm3ps': float(np.median(meas[idle])) if idle.any() else float('nan'),

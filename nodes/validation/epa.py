@@ -74,7 +74,7 @@ class VehicleConstants:
     """Global constants of the validation vehicle (not per car): see the module docstring."""
 
     drivetrain_efficiency: float = 0.96       # manual gearbox + final drive
-    automatic_efficiency: float = 0.939       # automatic, DCT, CVT (locked converter)
+    automatic_efficiency: float = 0.936       # automatic, DCT, CVT (locked converter)
     aux_power_w: float = 600.0
     rotating_fraction: float = 0.015
     wheel_radius_m: float = 0.32
@@ -84,7 +84,7 @@ class VehicleConstants:
     converter_launch_rpm: float = 1037.0      # launch (slip) speed with a torque converter
     stop_start_heuristic: float = 0.0         # 1: stop-start for STOP_START_MAKES (a guess)
     lockup_mps: float = 17.13                   # converter (A, SA, CVT with lockup Y) open below
-    unlocked_efficiency: float = 0.9188         # transmission efficiency with the converter open
+    unlocked_efficiency: float = 0.9075         # transmission efficiency with the converter open
     cutoff_rpm: float = 1200.0                   # decel fuel cut-off only above this (0: idle)
 
 

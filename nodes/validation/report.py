@@ -259,27 +259,29 @@ def subset_note(rows):
 
 
 def dyno_notes(results):
-    """Paragraph under the dynamometer tables: soak, idle and what limits r (1 s)."""
+    """Paragraph under the dynamometer tables: soak, idle, meter spikes and r (1 s)."""
     idle_m = [r['idle_measured_cm3ps'] for r in results]
     idle_p = results[0]['idle_model_cm3ps']
     hot = next((r for r in results if r['test'] == '61811012'), results[0])
     _, model, meas = hot['series']
     sq = (model - meas) ** 2
     share = float(np.sort(sq)[-20:].sum() / sq.sum())
-    keep = np.ones(len(sq), dtype=bool)
-    keep[np.argsort(-sq)[:2]] = False
-    r_keep = float(np.corrcoef(model[keep], meas[keep])[0, 1])
+    spikes = sum(r['meter_spikes'] for r in results)
     return ('The cold-start test runs the FTP: cold UDDS, a 10-minute soak with the engine '
             'switched off (the flow meter reads 0; the model\'s engine is off on standstills '
             f'of {dyno.SOAK_MIN_S:.0f} s or more) and a hot UDDS. Warm idle: median fuel flow '
             f'at standstill after the first 600 s, measured {min(idle_m):.3f}-'
             f'{max(idle_m):.3f} cm³/s, model {idle_p:.3f} cm³/s from the list-tuned friction, '
             f'{epa.VehicleConstants().aux_power_w:.0f} W of accessories and the idle speed of '
-            'the cylinder rule. The 1 s correlation of the hot UDDS is held down by a few '
-            f'seconds: its 20 largest squared differences carry {100 * share:.0f} % of their '
-            'sum; the two largest are a flow of 5.4 cm³/s measured in a deceleration '
-            f'(without those two seconds r = {r_keep:.2f}); fuel cut-off is also entered '
-            'about a second later than the model enters it. The totals follow the list: '
+            f'the cylinder rule. The traces hold {spikes} isolated flow-meter spikes (one '
+            'second above 1 cm³/s between two zero readings, `dyno.meter_spikes`: 10.7 cm³/s '
+            'at 37 mph in a hot-UDDS deceleration); the correlations set them to zero, the '
+            'totals keep them (they are 1.5 % of the hot UDDS). With them the hot UDDS gives '
+            f"r (1 s) = {hot['r_1s_raw']:.2f}, without {hot['r_1s']:.2f}. What is left is "
+            f'spread over a few seconds (its 20 largest squared differences carry '
+            f'{100 * share:.0f} % of their sum): fuel cut-off entered about a second later '
+            'than the model enters it, and launches where the converter holds the engine '
+            'speed. The totals follow the list: '
             'its four rows of the front-wheel-drive 2.5 L Camry come out 9-12 % pessimistic '
             'in the city and 8-11 % on the highway as well (an efficient engine among the '
             'list\'s cars of its size and power); its spec sheet removes most of it (above).')
