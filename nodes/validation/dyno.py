@@ -127,6 +127,7 @@ def compare(traces=None, row=None, overrides=None):
             'error': tot_model / tot_meas - 1.0,
             'r_1s': float(np.corrcoef(model, meas)[0, 1]),
             'r_1s_raw': float(np.corrcoef(model, raw)[0, 1]), 'meter_spikes': int(spikes.sum()),
+            'spike_fuel_l': float(np.sum((raw - meas) * dt)) / 1e3,
             'r_10s': float(np.corrcoef(model[:n10].reshape(-1, 10).mean(1),
                                        meas[:n10].reshape(-1, 10).mean(1))[0, 1]),
             'idle_measured_cm3ps': float(np.median(meas[idle])) if idle.any() else float('nan'),

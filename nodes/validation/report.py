@@ -258,8 +258,11 @@ def subset_note(rows):
             '(MHEV) are kept, with stop-start.')
 
 
-def dyno_notes(results):
-    """Paragraph under the dynamometer tables: soak, idle, meter spikes and r (1 s)."""
+def dyno_notes(results, gas=()):
+    """Paragraph under the dynamometer tables: soak, idle, meter spikes and r (1 s).
+
+    ``gas``: the EPA list records, for the list's own error on the same powertrain.
+    """
     idle_m = [r['idle_measured_cm3ps'] for r in results]
     idle_p = results[0]['idle_model_cm3ps']
     hot = next((r for r in results if r['test'] == '61811012'), results[0])
@@ -267,6 +270,16 @@ def dyno_notes(results):
     sq = (model - meas) ** 2
     share = float(np.sort(sq)[-20:].sum() / sq.sum())
     spikes = sum(r['meter_spikes'] for r in results)
+    camry = [r for r in gas if 'udds_err' in r and 'CAMRY' in r['name'].upper()
+             and 'AWD' not in r['name'].upper() and r['detail'].startswith('2.487 L')]
+    if camry:
+        city = [100 * r['udds_err'] for r in camry]
+        hwy = [100 * r['hwfet_err'] for r in camry]
+        listed = (f'its {len(camry)} rows of the front-wheel-drive 2.5 L Camry come out '
+                  f'{-max(city):.0f} to {-min(city):.0f} % pessimistic in the city and '
+                  f'{-max(hwy):.0f} to {-min(hwy):.0f} % on the highway as well')
+    else:
+        listed = 'the list rows of the same powertrain are pessimistic as well'
     return ('The cold-start test runs the FTP: cold UDDS, a 10-minute soak with the engine '
             'switched off (the flow meter reads 0; the model\'s engine is off on standstills '
             f'of {dyno.SOAK_MIN_S:.0f} s or more) and a hot UDDS. Warm idle: median fuel flow '
@@ -276,15 +289,15 @@ def dyno_notes(results):
             f'the cylinder rule. The traces hold {spikes} isolated flow-meter spikes (one '
             'second above 1 cm³/s between two zero readings, `dyno.meter_spikes`: 10.7 cm³/s '
             'at 37 mph in a hot-UDDS deceleration); the correlations set them to zero, the '
-            'totals keep them (they are 1.5 % of the hot UDDS). With them the hot UDDS gives '
+            f"totals keep them ({100 * hot['spike_fuel_l'] / hot['fuel_measured_l']:.1f} % "
+            'of the hot UDDS). With them the hot UDDS gives '
             f"r (1 s) = {hot['r_1s_raw']:.2f}, without {hot['r_1s']:.2f}. What is left is "
             f'spread over a few seconds (its 20 largest squared differences carry '
             f'{100 * share:.0f} % of their sum): fuel cut-off entered about a second later '
-            'than the model enters it, and launches where the converter holds the engine '
-            'speed. The totals follow the list: '
-            'its four rows of the front-wheel-drive 2.5 L Camry come out 9-12 % pessimistic '
-            'in the city and 8-11 % on the highway as well (an efficient engine among the '
-            'list\'s cars of its size and power); its spec sheet removes most of it (above).')
+            'than the model enters it, and tip-ins and tip-outs at 11-24 m/s where the '
+            'measured flow leads or lags the model\'s by a second. The totals follow the '
+            f'list: {listed} (an efficient engine among the list\'s cars of its size and '
+            'power); its spec sheet removes most of it (above).')
 
 
 def spec_notes(listed, spec, cr_only):
@@ -309,8 +322,9 @@ def spec_notes(listed, spec, cr_only):
             f'flow are {100 * under:.0f} % under: the real engine runs richer or faster '
             'there than the map and shift schedule say). The same cut applied at idle gives '
             f"{spec[0]['idle_model_cm3ps']:.3f} cm³/s against {min(idle):.3f}-"
-            f'{max(idle):.3f} measured: this engine does not idle on the late closing '
-            '(an idle-speed exception the affine map cannot express).')
+            f'{max(idle):.3f} measured, which the engine without the late closing matches: '
+            'the model cuts the pumping at idle too, and an affine map cannot leave idle out '
+            '(so the spec-sheet car idles low).')
 
 
 def plot_predicted_vs_measured(path, panels):
@@ -451,5 +465,5 @@ def page(plot_name=''):
               '(`engine.atkinson: true`, (W5)):', '',
               dyno.report(spec), '',
               spec_notes(dy, spec, cr_only), '',
-              dyno_notes(dy), '']
+              dyno_notes(dy, gas), '']
     return '\n'.join(lines), {'gasoline': gas, 'bev': ev, 'dyno': dy, 'dyno_spec': spec}
