@@ -17,8 +17,9 @@ The scalar battery relations (:func:`interp`, :func:`battery_current`,
 :func:`battery_terminal_power`) are the ones of :class:`energy_models.battery.ScalarBattery`.
 """
 import math
-import os
 import warnings
+
+from . import jit
 
 BATTERY_MODELS = ('circuit', 'efficiency', 'lossless')
 # indices of the float parameter vector of ems_loop
@@ -32,16 +33,7 @@ BATTERY_MODELS = ('circuit', 'efficiency', 'lossless')
  S_DIST) = range(11)
 
 
-_DISABLED = os.environ.get('VEHICLE_ENERGY_NUMBA', '1') == '0'
-
-
-def _helper(f):
-    """Mark ``f`` callable from the compiled kernel (resolved when the kernel compiles)."""
-    _HELPERS.append(f)
-    return f
-
-
-_HELPERS = []
+_helper = jit.jitable      # callable from the compiled kernels (energy_models.jit)
 
 
 @_helper
@@ -91,6 +83,23 @@ def battery_terminal_power(current_a, soc, model, eff, ocv_x, ocv_y, r_x, r_y):
     if model == 1:
         return p_b * eff if p_b >= 0 else p_b / eff
     return p_b
+
+
+@_helper
+def battery_chemical_power(p_l, v0, r, p_max, model, eff):
+    """P_b [W] for terminal power P_l [W] at a fixed battery point, (2.39), (2.40), lossless.
+
+    (V_b0 [V], R_b [Ω], P_max = V_b0²/(4 R_b) [W]) as :meth:`Battery.circuit_point` gives
+    them; only the maximum power transfer is applied (as
+    :meth:`~energy_models.battery.Battery.electrochemical_power`, used to rank candidates).
+    """
+    p = p_max if p_max < p_l else p_l
+    if model == 0:
+        d = v0 * v0 - 4.0 * r * p
+        return v0 * (2.0 * p / (v0 + (math.sqrt(d) if d >= 0.0 else math.nan)))
+    if model == 1:
+        return p / eff if p >= 0 else p * eff
+    return p
 
 
 def ems_loop(pf, pb, pl, ds_lo, ds_hi, dts, vs, forced, on_ok, same, trac, offs, meas_pl,
@@ -267,23 +276,12 @@ _COMPILED = {}
 def compiled():
     """The Numba-compiled :func:`ems_loop`, or None (no Numba, or VEHICLE_ENERGY_NUMBA=0).
 
-    Compiles on the first call (cached on disk next to this module when writable).
+    Compiles on the first call (cached on disk in the user cache directory of
+    :func:`energy_models.jit.cache_dir` when it is writable).
     """
-    if 'loop' in _COMPILED:
-        return _COMPILED['loop']
-    fn = None
-    if not _DISABLED:
-        try:
-            import numba
-            from numba.extending import register_jitable
-        except ImportError:
-            numba = None
-        if numba is not None:
-            for helper in _HELPERS:
-                register_jitable(helper)
-            fn = numba.njit(cache=True, nogil=True)(ems_loop)
-    _COMPILED['loop'] = fn
-    return fn
+    if 'loop' not in _COMPILED:
+        _COMPILED['loop'] = jit.njit(ems_loop)
+    return _COMPILED['loop']
 
 
 def warm_up():

@@ -9,6 +9,7 @@ import numpy as np
 
 from .drivetrain import machine_torque
 from .elementwise import as_values, ops
+from .jit import jitable
 from .params import BOOL, ConfigError, FLOAT, Param, REQUIRED, STR
 
 _ICE = ('icev', 'hev_parallel', 'hev_series')
@@ -75,6 +76,33 @@ PARAMETERS = (
 MODE_OFF, MODE_IDLE, MODE_TRACTION, MODE_CUTOFF, MODE_SLIP = 0, 1, 2, 3, 4
 
 
+@jitable
+def willans_inverse_efficiency(w, k_e2, k_e3, k_e4):
+    """1/e(ω) = k_e2 + k_e3 ω + k_e4 ω² [-] of (2.24); arrays, floats or compiled code."""
+    return k_e2 + k_e3 * w + k_e4 * w * w
+
+
+@jitable
+def willans_fuel_power(t, w, k_e0, k_e1, k_e2, k_e3, k_e4):
+    """Fuel power P_f [W] of (2.24): (k_e0 ω + k_e1 ω²) + (1/e(ω)) T ω.
+
+    T [N·m], ω [rad/s]; the per-speed factor (1/e(ω)) ω first, one operation on the torque
+    (rows of candidates).
+    """
+    return (k_e0 + k_e1 * w) * w + (willans_inverse_efficiency(w, k_e2, k_e3, k_e4) * w) * t
+
+
+@jitable
+def high_load_fuel_power(pf, excess_nm, w, factor, k_e2, k_e3, k_e4):
+    """P_f [W] with the high-load term: torque above T_e,η costs (1 + factor)/e(ω).
+
+    The convex end of real maps (note to (2.24), :meth:`Engine.fuel_power`).
+
+    ``pf``: Willans fuel power (2.24); ``excess_nm`` = max(0, T − T_e,η) [N·m].
+    """
+    return pf + (factor * willans_inverse_efficiency(w, k_e2, k_e3, k_e4) * excess_nm * w)
+
+
 @dataclass(frozen=True)
 class Willans:
     """Willans engine map P_f = f(T_e, ω_e) (2.21) with coefficients k_e0..k_e4 of (2.24)."""
@@ -87,13 +115,12 @@ class Willans:
 
     def inverse_efficiency(self, omega):
         """1/e(ω) = k_e2 + k_e3 ω + k_e4 ω² [-]."""
-        return self.k_e2 + self.k_e3 * omega + self.k_e4 * omega * omega
+        return willans_inverse_efficiency(omega, self.k_e2, self.k_e3, self.k_e4)
 
     def fuel_power(self, torque_nm, omega_radps):
         """Fuel power P_f [W] of (2.24): (k_e0 ω + k_e1 ω²) + (1/e(ω)) T ω."""
-        w = omega_radps
-        # (1/e(ω) ω) T: the per-speed factor first, one operation on the torque (candidate rows)
-        return (self.k_e0 + self.k_e1 * w) * w + (self.inverse_efficiency(w) * w) * torque_nm
+        return willans_fuel_power(torque_nm, omega_radps, self.k_e0, self.k_e1, self.k_e2,
+                                  self.k_e3, self.k_e4)
 
     def cutoff_torque(self, omega_radps):
         """Fuel cut-off (engine-brake) torque T_e,min(ω) < 0 where P_f = 0 [N·m] (2.23)."""
@@ -176,8 +203,9 @@ class Engine:
         if self.high_load_fuel_factor and self.full_load_model != 'none':
             excess = ops(torque_nm).maximum(
                 0.0, torque_nm - self.high_load_fraction * self.max_torque(omega_radps))
-            pf = pf + (self.high_load_fuel_factor * self.willans.inverse_efficiency(omega_radps)
-                       * excess * omega_radps)
+            wl = self.willans
+            pf = high_load_fuel_power(pf, excess, omega_radps, self.high_load_fuel_factor,
+                                      wl.k_e2, wl.k_e3, wl.k_e4)
         return pf
 
     def idle_fuel_power(self):

@@ -32,6 +32,7 @@ from . import drivetrain as _drivetrain
 from . import ems as _ems
 from . import ems_kernel as _ems_kernel
 from . import engine as _engine
+from . import hybrid_kernel as _hybrid_kernel
 from . import motor as _motor
 from .elementwise import as_values, ops
 from .params import BOOL, ConfigError, FLOAT, INT, Param
@@ -149,39 +150,33 @@ def motor_torque_for_power(motor, power_w, omega_radps):
     return xp.where(ok, t, xp.where(b2 > 0, vertex, t))
 
 
-def _column(x):
-    """Per-interval values against the candidates: x[:, None] (n × 1), a float as it is.
-
-    The candidate quantities are (n × K) arrays in the batch path and one row of K (a 1-D
-    array) for the one interval of the online step, where the per-interval values are
-    floats; ``[..., j]`` indexes candidate j in both.
-    """
-    return x if ops(x) is not np else x[:, None]
-
-
 def _int8(xp, x):
     """Codes as int8 arrays (batch) or ints (one interval)."""
     return x if xp is not np else np.asarray(x).astype(np.int8)
 
 
-_ANY = np.logical_or.reduce     # ndarray.any without its Python wrapper
+def _kernel_inputs(values, xp, n):
+    """The per-interval inputs of a candidate kernel as one (n × m) float array.
 
-
-def _rows(row, xp, n):
-    """A fresh copy of a configuration's candidate row: (n × K+2), or one row of K+2."""
-    return row.copy() if xp is not np else np.repeat(row[None], n, axis=0)
-
-
-def _fill_on(row, cond, value):
-    """Engine-on candidates (columns 1..) set to ``value`` where the interval's ``cond`` holds.
-
-    ``cond`` per interval (an (n × 1) column, or a bool for one interval, where nothing is
-    done when it is false).
+    ``values``: m per-interval quantities (arrays of n, or floats for one interval).
     """
-    if ops(cond) is np:
-        row[..., 1:] = np.where(cond, value, row[..., 1:])
-    elif cond:
-        row[..., 1:] = value
+    if xp is not np:
+        return np.array((values,), dtype=float)
+    sc = np.empty((n, len(values)))
+    for c, x in enumerate(values):
+        sc[:, c] = x
+    return sc
+
+
+def _kernel_rows(name, sc, cf, tables, n_rows, xp):
+    """Candidate rows of :mod:`energy_models.hybrid_kernel`: (n × K+2) each, or 1-D for floats.
+
+    The quantity rows of the candidates are (n × K+2) arrays in the batch path and one row of
+    K+2 (a 1-D array) for the one interval of the online step; ``[..., j]`` indexes
+    candidate j in both.
+    """
+    block = _hybrid_kernel.run(name, sc, cf, *tables, n_rows=n_rows)
+    return block if xp is np else block[:, 0]
 
 
 def _bound(x, default):
@@ -220,13 +215,14 @@ class _Hybrid(Powertrain):
         self.p_l_max_w = _bound(float(np.min(p_hi)), 1e12) * (1 - 1e-9)
         s_nom = self.ems.nominal_soc
         self._v0_nom = float(b.ocv(s_nom))
-        self._nominal_point = (s_nom, b.circuit_point(s_nom))
         self.n_candidates = self.ems.n_candidates
         self._x = np.linspace(0.0, 1.0, self.n_candidates)
         # candidate fractions of the full row: 0 (engine off), the grid, 0 (filled per row)
         self._x_row = np.concatenate(([0.0], self._x, [0.0]))
         self._idle_fuel_w = self.engine.idle_fuel_power()
+        self._cf = None
         _ems_kernel.warm_up()       # Numba's one-time cost now, not on the first sample
+        _hybrid_kernel.warm_up()
 
     @property
     def has_battery(self):
@@ -279,11 +275,6 @@ class _Hybrid(Powertrain):
         return dict(mo, motor_torque_nm=t, motor_power_w=pm,
                     friction_brake_power_w=mo['friction_brake_power_w'] + extra)
 
-    def _battery_ok(self, p_l):
-        tol = 5e-10
-        return ((p_l >= self.p_l_min_w - tol * abs(self.p_l_min_w))
-                & (p_l <= self.p_l_max_w + tol * abs(self.p_l_max_w)))
-
     def _forced_on(self, v, f_w):
         forced = False if ops(v) is not np else np.zeros(len(v), dtype=bool)
         if self.on_speed_mps:
@@ -298,12 +289,30 @@ class _Hybrid(Powertrain):
         return -0.5 * self.road.inertial_mass_kg * v_end * v_end / (
             self.battery.capacity_c * self._v0_nom)
 
-    def _nominal(self, p_l, dt):
+    def _kernel_config(self):
+        """The configuration vector of the candidate kernels (``hybrid_kernel.C_*``).
+
+        Built once per configuration and nominal SoC (``with_ems`` may move the latter).
+        """
         s_nom = self.ems.nominal_soc
-        if self._nominal_point[0] != s_nom:     # with_ems may have moved the nominal SoC
-            self._nominal_point = (s_nom, self.battery.circuit_point(s_nom))
-        pb = self.battery.electrochemical_power(p_l, s_nom, self._nominal_point[1])
-        return pb, pb * _column(dt * (-1.0 / (self._v0_nom * self.battery.capacity_c)))
+        if self._cf is None or self._cf[0] != s_nom:
+            hk, b, e = _hybrid_kernel, self.battery, self.engine
+            v0, r, p_max = b.circuit_point(s_nom)
+            cf = np.zeros(hk.N_CONFIG)
+            cf[[hk.C_AUX, hk.C_PLMIN, hk.C_PLMAX, hk.C_EAUX, hk.C_IDLE]] = (
+                self.aux_power_w, self.p_l_min_w, self.p_l_max_w, e.aux_power_w,
+                self._idle_fuel_w)
+            if e.full_load_model != 'none':
+                cf[[hk.C_HLFRAC, hk.C_HLFAC]] = e.high_load_fraction, e.high_load_fuel_factor
+            cf[hk.C_KM0:hk.C_KM6 + 1] = self.motor.k
+            w = e.willans
+            cf[hk.C_KE0:hk.C_KE4 + 1] = w.k_e0, w.k_e1, w.k_e2, w.k_e3, w.k_e4
+            cf[[hk.C_V0, hk.C_R, hk.C_PMAX, hk.C_MODEL, hk.C_EFF, hk.C_DSOC]] = (
+                v0, r, p_max, _ems_kernel.BATTERY_MODELS.index(b.model), b.efficiency,
+                -1.0 / (self._v0_nom * b.capacity_c))
+            cf[hk.C_APUMAX] = getattr(self, 'apu_max_power_w', 0.0)
+            self._cf = (s_nom, cf)
+        return self._cf[1]
 
     # -- run: grid, EMS loop, gather
 
@@ -495,13 +504,11 @@ class ParallelHev(_Hybrid):
         """Candidates: engine off (EV), engine torque grid 0..T_e,max, and u = 1.
 
         Per-interval quantities are arrays (batch) or floats (one interval); candidate
-        quantities (n × K+2) or one row of K+2, indexed ``[..., j]`` (see :func:`_column`).
+        quantities (n × K+2) or one row of K+2, indexed ``[..., j]`` (see :func:`_kernel_rows`).
         """
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)
-        col = _column
         v, dt = iv.speed_mps, iv.dt_s
-        k = self.n_candidates
         r_w, eta, eng = self.wheel_radius_m, self.efficiency, self.engine
         gamma_e, gears, last_gear = self.gearbox.ratios(v, state.gear)
         gamma_m = gamma_e * self.motor_ratio if self.through_gearbox else (
@@ -522,40 +529,21 @@ class ParallelHev(_Hybrid):
         # engine on: torque grid at ω_e (clutch slips at ω_launch below it), plus u = 1;
         # not coupled (braking, standstill, over-speed): engine on = idle, motor as engine off
         w_e = xp.where(coupled, xp.maximum(w_gear, eng.launch_speed_radps), eng.idle_speed_radps)
-        t_max = xp.where(coupled | charge_stop, eng.max_torque(w_e), 0.0)
+        t_full = eng.max_torque(w_e)
+        t_max = xp.where(coupled | charge_stop, t_full, 0.0)
         t_req = _drivetrain.machine_torque(xp.where(coupled, f_w, 0.0), r_w, gamma_e, eta)
-        t_e = col(t_max) * self._x_row
-        t_e[..., k + 1] = xp.clip(t_req, 0.0, t_max)
         ratio_em = xp.where(coupled, gamma_e / gamma_m,
                             xp.where(charge_stop, 1.0 / self.motor_ratio, 0.0))
-        t_ev, p_ev, plain_c = mo['motor_torque_nm'], mo['motor_power_w'], col(plain)
-        t_m_req = (col(t_req) - t_e) * col(ratio_em)
-        t_m_req[..., 0] = t_ev
-        _fill_on(t_m_req, plain_c, col(t_ev))
         w_m_on = xp.where(charge_stop, self.motor_ratio * eng.idle_speed_radps, w_m)
-        t_lim = col(self.motor.max_torque(w_m_on))
-        t_m = np.minimum(np.maximum(t_m_req, -t_lim), t_lim)
-        t_m[..., 0] = t_ev
-        p_m = self.motor.electric_power(t_m, col(w_m_on))
-        p_m[..., 0] = p_ev
-        _fill_on(p_m, plain_c, col(p_ev))
-        # within the motor's limit (not clipped), to round-off
-        ok = np.abs(t_m_req) <= t_lim * (1.0 + 1e-9) + 1e-9
-        ok[..., 0] = ev_ok
-        _fill_on(ok, plain_c, col(ev_ok))
-        # engine over-speed: engine off only
-        ok[..., 1:] &= col(xp.logical_not(traction & xp.logical_not(coupled)))
-        p_l = p_m + self.aux_power_w
-        ok &= self._battery_ok(p_l)
-        # over the limits everywhere: the most capable candidate (full engine + motor, clipped)
-        none_ok = np.logical_not(_ANY(ok, axis=-1))
-        ok[..., k] |= none_ok & coupled
-        ok[..., 0] |= none_ok & xp.logical_not(coupled)
-        pf = eng.fuel_power(t_e + col(eng.aux_power_w / w_e), col(w_e))
-        _fill_on(pf, plain_c, self._idle_fuel_w)
-        pf[..., 0] = 0.0
-        pb, dsoc = self._nominal(p_l, dt)
-        grid = _ems.Grid(np.where(ok, pf, np.inf), pb, p_l, dsoc,
+        # the candidates (hybrid_kernel.parallel_rows): engine off = the motor alone; engine
+        # over-speed (traction, not coupled): engine off only
+        sc = _kernel_inputs((
+            t_max, t_req, ratio_em, mo['motor_torque_nm'], mo['motor_power_w'], plain, w_m_on,
+            self.motor.max_torque(w_m_on), ev_ok, traction & xp.logical_not(coupled), coupled,
+            w_e, t_full, dt), xp, len(iv))
+        t_e, t_m_req, t_m, p_m, p_l, pf, pf_ok, pb, dsoc = _kernel_rows(
+            'parallel_rows', sc, self._kernel_config(), (self._x_row,), 9, xp)
+        grid = _ems.Grid(pf_ok, pb, p_l, dsoc,
                          self._forced_on(v, f_w), dt, v, self._kinetic_offset(iv),
                          traction=moving & (f_w > 0))
         self._measured(iv, grid, fixed)
@@ -626,6 +614,8 @@ class SeriesHev(_Hybrid):
         self._pg_row = np.concatenate(([0.0], self.apu_max_power_w * self._x, [0.0]))
         self._pf_row = self.apu_fuel_power(self._pg_row)
         self._pf_row[0] = 0.0           # APU off
+        self._ool_pg, self._ool_pf = (np.ascontiguousarray(self.ool[key], dtype=float) for key
+                                      in ('generator_power_w', 'fuel_power_w'))
 
     def apu_fuel_power(self, p_g):
         """Fuel power P_f(P_g) [W] on the OOL (linear interpolation of the table)."""
@@ -636,27 +626,18 @@ class SeriesHev(_Hybrid):
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)
         v, dt = iv.speed_mps, iv.dt_s
-        n, k = len(iv), self.n_candidates
+        n = len(iv)
         mo = _motor.motor_operation(self.motor, f_w, v, self.ratio, self.wheel_radius_m,
                                     self.efficiency, self.regen_fraction,
                                     self.regen_min_speed_mps)
         mo = self._regen_limited(mo, self.ratio, v)
-        p_m = mo['motor_power_w']
         # the APU grid and its fuel are the configuration's; only the load-following point
-        # (column k + 1) is the interval's
-        p_g, pf = _rows(self._pg_row, xp, n), _rows(self._pf_row, xp, n)
-        p_lf = xp.clip(p_m + self.aux_power_w, 0.0, self.apu_max_power_w)
-        p_g[..., k + 1] = p_lf
-        ool = self.ool if xp is np else self._ool_t
-        pf[..., k + 1] = xp.interp(p_lf, ool['generator_power_w'], ool['fuel_power_w'])
-        p_l = _column(p_m + self.aux_power_w) - p_g
-        ok = self._battery_ok(p_l)
-        none_ok = np.logical_not(_ANY(ok, axis=-1))
-        short = p_l[..., 0] > self.p_l_max_w
-        ok[..., k] |= none_ok & short    # discharge limit reached everywhere: full APU power
-        ok[..., 0] |= none_ok & np.logical_not(short)
-        pb, dsoc = self._nominal(p_l, dt)
-        grid = _ems.Grid(np.where(ok, pf, np.inf), pb, p_l, dsoc, self._forced_on(v, f_w),
+        # (column k + 1) is the interval's (hybrid_kernel.series_rows)
+        sc = _kernel_inputs((mo['motor_power_w'], dt), xp, n)
+        p_g, pf, p_l, pf_ok, pb, dsoc = _kernel_rows(
+            'series_rows', sc, self._kernel_config(), (
+                self._pg_row, self._pf_row, self._ool_pg, self._ool_pf), 6, xp)
+        grid = _ems.Grid(pf_ok, pb, p_l, dsoc, self._forced_on(v, f_w),
                          dt, v, self._kinetic_offset(iv), traction=(v > 0) & (f_w > 0))
         self._measured(iv, grid, fixed, series=True)
         cand = dict(fuel_power_w=pf, terminal_request_w=p_l, generator_power_w=p_g)

@@ -10,6 +10,7 @@ import numpy as np
 
 from .drivetrain import machine_torque
 from .elementwise import as_values, ops
+from .jit import jitable
 from .params import ConfigError, FLOAT, Param, REQUIRED
 
 _EM = ('bev', 'hev_parallel', 'hev_series', 'ebike')
@@ -50,6 +51,17 @@ PARAMETERS = (
 )
 
 
+@jitable
+def quadratic_power(t, w, k0, k1, k2, k3, k4, k5, k6):
+    """P_m [W] of (2.36): (k4 + k5 ω + k6 ω²) T² + k3 ω T + k2 ω² + k1 ω + k0.
+
+    T [N·m], ω [rad/s]; arrays, floats or compiled code (:mod:`energy_models.jit`).
+    Horner in T: the per-speed coefficients first, three operations on the torque (rows of
+    candidates).
+    """
+    return ((k4 + k5 * w + k6 * w * w) * t + k3 * w) * t + ((k2 * w + k1) * w + k0)
+
+
 @dataclass(frozen=True)
 class QuadraticMotor:
     """Motor map P_m = f(T_m, ω_m) (2.33) as the quadratic model (2.35)/(2.36), limits (2.37)."""
@@ -68,10 +80,7 @@ class QuadraticMotor:
 
     def electric_power(self, torque_nm, omega_radps):
         """P_m [W] of (2.36): (k4 + k5 ω + k6 ω²) T² + k3 ω T + k2 ω² + k1 ω + k0."""
-        k0, k1, k2, k3, k4, k5, k6 = self.k
-        w, t = omega_radps, torque_nm
-        # Horner in T: the per-speed coefficients first, three operations on the torque rows
-        return ((k4 + k5 * w + k6 * w * w) * t + k3 * w) * t + ((k2 * w + k1) * w + k0)
+        return quadratic_power(torque_nm, omega_radps, *self.k)
 
     def max_torque(self, omega_radps):
         """T_m,max = k_m7 min(ω_base, ω)/ω [N·m] (2.37), k_m7 at and below base speed."""

@@ -1,0 +1,219 @@
+"""Candidate rows of the hybrid EMS as one kernel on plain numbers (optionally compiled).
+
+For each interval the hybrid chains of :mod:`energy_models.hybrid` compute a handful of
+per-interval quantities (wheel force, gear, the engine-off motor point, torque limits) with
+the element-wise component models; the candidates of the interval (column 0 engine off,
+columns 1..K engine on, column K + 1 the engine-only / load-following point) are then
+evaluated here, candidate by candidate:
+
+- parallel (2.47)/(2.48): engine torque T_e, the motor torque that completes the demand and
+  its limit (2.37), the motor power (2.36), Willans fuel (2.24) with the optional high-load
+  term, the feasibility flags (motor limit, engine over-speed, battery power window, the
+  most capable candidate when nothing is feasible);
+- series (2.49): APU power on the OOL, the terminal power P_l = P_m + P_aux − P_g and its
+  battery window;
+- both: P_b at the EMS's nominal battery point (2.39)/(2.40) and the nominal ΔSoC (2.41).
+
+The component relations are the plain functions the model classes use
+(:func:`energy_models.motor.quadratic_power`, :func:`energy_models.engine.willans_fuel_power`,
+:func:`energy_models.engine.high_load_fuel_power`,
+:func:`energy_models.ems_kernel.battery_chemical_power`, :func:`energy_models.ems_kernel.interp`),
+so the physics is written once. The kernels loop over the n intervals of a call: the batch
+path passes every interval, the online step one. Compiled by Numba when it is available
+(:mod:`energy_models.jit`), otherwise the same functions run as Python on lists.
+"""
+import math
+
+import numpy as np
+
+from . import jit
+from .engine import high_load_fuel_power, willans_fuel_power
+from .ems_kernel import battery_chemical_power, interp
+from .motor import quadratic_power
+
+# per-interval inputs of parallel_rows (columns of sc)
+(A_TMAX, A_TREQ, A_RATIO, A_TEV, A_PEV, A_PLAIN, A_WMON, A_TLIM, A_EVOK, A_BLOCK, A_COUPLED,
+ A_WE, A_TFULL, A_DT) = range(14)
+N_PARALLEL = 14
+# configuration vector of both kernels
+(C_AUX, C_PLMIN, C_PLMAX, C_EAUX, C_IDLE, C_HLFRAC, C_HLFAC, C_KM0, C_KM1, C_KM2, C_KM3,
+ C_KM4, C_KM5, C_KM6, C_KE0, C_KE1, C_KE2, C_KE3, C_KE4, C_V0, C_R, C_PMAX, C_MODEL, C_EFF,
+ C_DSOC, C_APUMAX) = range(26)
+N_CONFIG = 26
+# rows of the parallel output block (ROW_* × n × (K + 2))
+(R_TE, R_TMREQ, R_TM, R_PM, R_PL, R_PF, R_PFG, R_PB, R_DS) = range(9)
+# rows of the series output block
+(Q_PG, Q_PF, Q_PL, Q_PFG, Q_PB, Q_DS) = range(6)
+# per-interval inputs of series_rows
+(B_PM, B_DT) = range(2)
+N_SERIES = 2
+
+
+@jit.jitable
+def _battery_ok(p_l, lo, hi):
+    """P_l within the battery's terminal-power window over the SoC window, to round-off."""
+    tol = 5e-10
+    return p_l >= lo - tol * abs(lo) and p_l <= hi + tol * abs(hi)
+
+
+def parallel_rows(sc, cf, x_row, out):
+    """Candidates of a parallel hybrid on each interval (rows ``sc[i]``, indices ``A_*``).
+
+    ``cf``: configuration vector (``C_*``); ``x_row``: candidate torque fractions of
+    T_e,max (0 for engine off, the grid, 0 for the engine-only point); ``out``: the
+    (9 × n × (K + 2)) block filled in (``R_*``): T_e, requested and limited motor torque, P_m,
+    P_l, P_f, P_f with +inf where infeasible, nominal P_b and ΔSoC.
+    """
+    nc = len(x_row)
+    k = nc - 2
+    aux, pl_lo, pl_hi = cf[C_AUX], cf[C_PLMIN], cf[C_PLMAX]
+    e_aux, idle_fuel, hl_frac, hl_fac = cf[C_EAUX], cf[C_IDLE], cf[C_HLFRAC], cf[C_HLFAC]
+    km0, km1, km2, km3, km4, km5, km6 = (cf[C_KM0], cf[C_KM1], cf[C_KM2], cf[C_KM3],
+                                         cf[C_KM4], cf[C_KM5], cf[C_KM6])
+    ke0, ke1, ke2, ke3, ke4 = cf[C_KE0], cf[C_KE1], cf[C_KE2], cf[C_KE3], cf[C_KE4]
+    v0, r_b, p_max, model, eff = cf[C_V0], cf[C_R], cf[C_PMAX], int(cf[C_MODEL]), cf[C_EFF]
+    dsoc_c = cf[C_DSOC]
+    for i in range(len(sc)):
+        s = sc[i]
+        t_max, t_req, ratio, t_ev, p_ev = s[A_TMAX], s[A_TREQ], s[A_RATIO], s[A_TEV], s[A_PEV]
+        plain, ev_ok, blocked = s[A_PLAIN] > 0.5, s[A_EVOK] > 0.5, s[A_BLOCK] > 0.5
+        w_m, t_lim, w_e, t_full = s[A_WMON], s[A_TLIM], s[A_WE], s[A_TFULL]
+        ds_f = s[A_DT] * dsoc_c
+        t_aux = e_aux / w_e
+        te_r, tmr_r, tm_r, pm_r, pl_r = out[R_TE][i], out[R_TMREQ][i], out[R_TM][i], \
+            out[R_PM][i], out[R_PL][i]
+        pf_r, pfg_r, pb_r, ds_r = out[R_PF][i], out[R_PFG][i], out[R_PB][i], out[R_DS][i]
+        any_ok = False
+        for j in range(nc):
+            if j == nc - 1:         # engine only: the demand within 0..T_e,max
+                t_e = t_req if t_req > 0.0 else 0.0
+                t_e = t_max if t_max < t_e else t_e
+            else:
+                t_e = t_max * x_row[j]
+            p_m = p_ev
+            if j == 0 or plain:     # engine off, or not coupled: the motor as engine off
+                t_mr = t_ev
+                ok = ev_ok
+            else:
+                t_mr = (t_req - t_e) * ratio
+                ok = abs(t_mr) <= t_lim * (1.0 + 1e-9) + 1e-9
+            if j == 0:
+                t_m = t_ev
+            else:
+                t_m = -t_lim if t_mr < -t_lim else t_mr
+                t_m = t_lim if t_lim < t_m else t_m
+                if not plain:
+                    p_m = quadratic_power(t_m, w_m, km0, km1, km2, km3, km4, km5, km6)
+                if blocked:         # engine over-speed: engine off only
+                    ok = False
+            p_l = p_m + aux
+            ok = ok and _battery_ok(p_l, pl_lo, pl_hi)
+            if j == 0:
+                p_f = 0.0
+            elif plain:
+                p_f = idle_fuel
+            else:
+                t = t_e + t_aux
+                p_f = willans_fuel_power(t, w_e, ke0, ke1, ke2, ke3, ke4)
+                if hl_fac:
+                    x = t - hl_frac * t_full
+                    p_f = high_load_fuel_power(p_f, x if x > 0.0 else 0.0, w_e, hl_fac, ke2,
+                                               ke3, ke4)
+            p_b = battery_chemical_power(p_l, v0, r_b, p_max, model, eff)
+            te_r[j], tmr_r[j], tm_r[j], pm_r[j], pl_r[j] = t_e, t_mr, t_m, p_m, p_l
+            pf_r[j], pb_r[j], ds_r[j] = p_f, p_b, p_b * ds_f
+            pfg_r[j] = p_f if ok else math.inf
+            any_ok = any_ok or ok
+        if not any_ok:              # over the limits everywhere: the most capable candidate
+            j = k if s[A_COUPLED] > 0.5 else 0
+            pfg_r[j] = pf_r[j]
+
+
+def series_rows(sc, cf, pg_row, pf_row, ool_pg, ool_pf, out):
+    """Candidates of a series hybrid on each interval (rows ``sc[i]``, indices ``B_*``).
+
+    ``pg_row``/``pf_row``: the configuration's APU powers and OOL fuel (the last column is
+    the interval's load-following point, interpolated on the OOL table ``ool_pg``,
+    ``ool_pf``); ``out``: the (6 × n × (K + 2)) block (``Q_*``): P_g, P_f, P_l, P_f with +inf
+    where infeasible, nominal P_b and ΔSoC.
+    """
+    nc = len(pg_row)
+    k = nc - 2
+    aux, pl_lo, pl_hi, apu_max = cf[C_AUX], cf[C_PLMIN], cf[C_PLMAX], cf[C_APUMAX]
+    v0, r_b, p_max, model, eff = cf[C_V0], cf[C_R], cf[C_PMAX], int(cf[C_MODEL]), cf[C_EFF]
+    dsoc_c = cf[C_DSOC]
+    for i in range(len(sc)):
+        s = sc[i]
+        p_req = s[B_PM] + aux
+        ds_f = s[B_DT] * dsoc_c
+        p_lf = p_req if p_req > 0.0 else 0.0
+        p_lf = apu_max if apu_max < p_lf else p_lf
+        pg_r, pf_r, pl_r = out[Q_PG][i], out[Q_PF][i], out[Q_PL][i]
+        pfg_r, pb_r, ds_r = out[Q_PFG][i], out[Q_PB][i], out[Q_DS][i]
+        any_ok = False
+        for j in range(nc):
+            if j == nc - 1:
+                p_g, p_f = p_lf, interp(p_lf, ool_pg, ool_pf)
+            else:
+                p_g, p_f = pg_row[j], pf_row[j]
+            p_l = p_req - p_g
+            ok = _battery_ok(p_l, pl_lo, pl_hi)
+            p_b = battery_chemical_power(p_l, v0, r_b, p_max, model, eff)
+            pg_r[j], pf_r[j], pl_r[j], pb_r[j], ds_r[j] = p_g, p_f, p_l, p_b, p_b * ds_f
+            pfg_r[j] = p_f if ok else math.inf
+            any_ok = any_ok or ok
+        if not any_ok:  # discharge limit reached everywhere: full APU power, else engine off
+            j = k if pl_r[0] > pl_hi else 0
+            pfg_r[j] = pf_r[j]
+
+
+_COMPILED = {}
+
+
+def _compiled(name):
+    if name not in _COMPILED:
+        fn = jit.njit(globals()[name])
+        if fn is not None:
+            try:
+                _warm(name, fn)
+            except Exception as exc:    # noqa: BLE001 - any Numba failure: Python runs
+                import warnings
+                warnings.warn(f'Numba could not compile {name} ({exc!r}); using Python',
+                              RuntimeWarning, stacklevel=3)
+                fn = None
+        _COMPILED[name] = fn
+    return _COMPILED[name]
+
+
+def _warm(name, fn):
+    """One call on a tiny input: the compile (or the cache load) happens now."""
+    cf = np.zeros(N_CONFIG)
+    cf[C_V0] = 1.0
+    x = np.zeros(3)
+    if name == 'parallel_rows':
+        sc = np.ones((1, N_PARALLEL))
+        fn(sc, cf, x, np.zeros((9, 1, 3)))
+    else:
+        fn(np.ones((1, N_SERIES)), cf, x, x, np.zeros(2), np.zeros(2), np.zeros((6, 1, 3)))
+
+
+def warm_up():
+    """Compile (or load from the cache) both kernels now; True when they are compiled."""
+    return all(_compiled(name) is not None for name in ('parallel_rows', 'series_rows'))
+
+
+def run(name, sc, cf, *tables, n_rows, use_numba=None):
+    """Run kernel ``name`` over the intervals ``sc`` (n × inputs); returns the output block.
+
+    Compiled when available (``use_numba=False``: the Python source on lists, the same
+    results).
+    """
+    n, nc = len(sc), len(tables[0])
+    fn = None if use_numba is False else _compiled(name)
+    if fn is not None:
+        out = np.empty((n_rows, n, nc))
+        fn(sc, cf, *tables, out)
+        return out
+    out = [[[0.0] * nc for _ in range(n)] for _ in range(n_rows)]
+    globals()[name](sc.tolist(), cf.tolist(), *(np.asarray(t).tolist() for t in tables), out)
+    return np.array(out)
