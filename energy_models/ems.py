@@ -390,6 +390,7 @@ class _OneBuffers:
         self.forced, self.on_ok, self.trac, self.meas_on, self.same = (
             self.flags[i:i + 1] for i in range(5))      # same: always False
         self.st = z(11)
+        self.iv, self.res = z(7), z(7)        # ems_kernel.ems_one's inputs and outputs
         self.outs = (z(1, dtype=np.int64), z(1), z(1), z(1), z(1), z(1, dtype=bool),
                      np.full(1, math.nan))
 
@@ -406,10 +407,6 @@ def _run_one(grid, params, battery, soc_window, st, use_numba):
     loop, arrays = _k.kernel(use_numba)
     if loop is None:
         raise RuntimeError('use_numba=True but Numba is not available')
-    pf = np.asarray(grid.fuel_power_w, dtype=float)
-    pb = np.asarray(grid.battery_power_w, dtype=float)
-    pl = np.asarray(grid.terminal_power_w, dtype=float)
-    ds = np.asarray(grid.dsoc_nominal, dtype=float)
     start_j = params.engine_start_energy_j
     use_trac = bool(params.traction_stop_margin * start_j) and grid.traction is not None
     use_offs = grid.soc_ref_offset is not None and bool(params.kinetic_reference_factor)
@@ -417,14 +414,36 @@ def _run_one(grid, params, battery, soc_window, st, use_numba):
     use_meas = meas is not None and math.isfinite(meas)
     par, flags, tables = _loop_constants(params, battery, soc_window, use_trac, use_offs,
                                          use_meas)
-    row = pf.tolist()
-    on_ok = min(row[1:]) < math.inf         # some engine-on candidate is feasible
-    ds_row = ds.tolist()
-    ds_lo, ds_hi = 1.2 * min(ds_row), 1.2 * max(ds_row)
     trac = bool(grid.traction) if use_trac else False
     offs = float(grid.soc_ref_offset) if use_offs else 0.0
     meas_pl = float(meas) if use_meas else 0.0
     meas_on = bool(grid.measured_engine_on) if use_meas else False
+    one = _k.compiled_one() if arrays else None
+    if one is not None:         # one compiled call: the row minima are taken inside
+        b = getattr(_ONE, 'buffers', None)
+        if b is None:
+            b = _ONE.buffers = _OneBuffers()
+        c = np.ascontiguousarray
+        b.iv[:] = (grid.dt_s, grid.speed_mps, grid.forced_on, trac, offs, meas_pl, meas_on)
+        b.st[:] = st
+        one(c(grid.fuel_power_w, dtype=float), c(grid.battery_power_w, dtype=float),
+            c(grid.terminal_power_w, dtype=float), c(grid.dsoc_nominal, dtype=float), b.iv,
+            par, flags, *tables, b.st, b.res)
+        st = b.st.tolist()
+        res = b.res.tolist()
+        res[0], res[5] = int(res[0]), res[5] > 0.5
+        choice, soc_start, soc_end, zeta, ref, start, cap = res
+        return choice, dict(soc_start=soc_start, soc=soc_end, equivalence_factor=zeta,
+                            soc_reference=ref, engine_on=choice > 0, engine_start=start,
+                            terminal_power_cap_w=cap), st
+    pf = np.asarray(grid.fuel_power_w, dtype=float)
+    pb = np.asarray(grid.battery_power_w, dtype=float)
+    pl = np.asarray(grid.terminal_power_w, dtype=float)
+    ds = np.asarray(grid.dsoc_nominal, dtype=float)
+    row = pf.tolist()
+    on_ok = min(row[1:]) < math.inf         # some engine-on candidate is feasible
+    ds_row = ds.tolist()
+    ds_lo, ds_hi = 1.2 * min(ds_row), 1.2 * max(ds_row)
     if arrays:
         b = getattr(_ONE, 'buffers', None)
         if b is None:

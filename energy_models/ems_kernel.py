@@ -19,6 +19,8 @@ The scalar battery relations (:func:`interp`, :func:`battery_current`,
 import math
 import warnings
 
+import numpy as np
+
 from . import jit
 
 BATTERY_MODELS = ('circuit', 'efficiency', 'lossless')
@@ -270,6 +272,50 @@ def ems_loop(pf, pb, pl, ds_lo, ds_hi, dts, vs, forced, on_ok, same, trac, offs,
     st[S_T_ON], st[S_T_OFF], st[S_STARTS], st[S_DIST] = t_on, t_off, starts, dist
 
 
+jit.jitable(ems_loop)       # callable from ems_one's compiled code
+# per-interval inputs of ems_one (a float vector) and its outputs (res)
+(I_DT, I_V, I_FORCED, I_TRAC, I_OFFS, I_MEAS, I_MEAS_ON) = range(7)
+(O_CHOICE, O_SOC_START, O_SOC, O_ZETA, O_REF, O_START, O_CAP) = range(7)
+
+
+def ems_one(pf, pb, pl, ds, iv, par, flags, ocv_x, ocv_y, r_x, r_y, st, res):
+    """:func:`ems_loop` on one interval: rows of K candidates, the interval's inputs ``iv``.
+
+    ``pf``/``pb``/``pl``/``ds``: the interval's rows of P_f (+inf infeasible), nominal P_b,
+    P_l and nominal ΔSoC; ``iv``: float vector (indices ``I_*``; flags as 0/1); the row
+    minima and the feasibility of the engine-on candidates are taken here. ``st`` is
+    updated in place, ``res`` (indices ``O_*``) receives the seven outputs of the loop.
+    For the online step: one compiled call with few arguments instead of the loop's 28.
+    """
+    n_c = len(pf)
+    on_ok = False
+    for c in range(1, n_c):
+        if pf[c] < math.inf:
+            on_ok = True
+    lo = hi = ds[0]
+    for c in range(1, n_c):
+        lo = ds[c] if ds[c] < lo else lo
+        hi = ds[c] if ds[c] > hi else hi
+    fl = np.zeros(6)
+    fl[0], fl[1], fl[2], fl[3] = 1.2 * lo, 1.2 * hi, iv[I_DT], iv[I_V]
+    fl[4], fl[5] = iv[I_OFFS], iv[I_MEAS]
+    bo = np.zeros(5, dtype=np.bool_)
+    bo[0], bo[1], bo[2], bo[3] = iv[I_FORCED] > 0.5, on_ok, iv[I_TRAC] > 0.5, \
+        iv[I_MEAS_ON] > 0.5
+    choice = np.zeros(1, dtype=np.int64)
+    outs = np.zeros(4)
+    start = np.zeros(1, dtype=np.bool_)
+    cap = np.full(1, math.nan)
+    ems_loop(pf.reshape((1, n_c)), pb.reshape((1, n_c)), pl.reshape((1, n_c)), fl[0:1],
+             fl[1:2], fl[2:3], fl[3:4], bo[0:1], bo[1:2], bo[4:5], bo[2:3], fl[4:5], fl[5:6],
+             bo[3:4], par, flags, ocv_x, ocv_y, r_x, r_y, st, choice, outs[0:1], outs[1:2],
+             outs[2:3], outs[3:4], start, cap)
+    res[O_CHOICE] = choice[0]
+    res[O_SOC_START], res[O_SOC], res[O_ZETA], res[O_REF] = outs[0], outs[1], outs[2], outs[3]
+    res[O_START] = 1.0 if start[0] else 0.0
+    res[O_CAP] = cap[0]
+
+
 _COMPILED = {}
 
 
@@ -284,6 +330,15 @@ def compiled():
     return _COMPILED['loop']
 
 
+def compiled_one():
+    """The Numba-compiled :func:`ems_one`, or None (no Numba, or the loop not compiled)."""
+    if compiled() is None:
+        return None
+    if 'one' not in _COMPILED:
+        _COMPILED['one'] = jit.njit(ems_one)
+    return _COMPILED['one']
+
+
 def warm_up():
     """Compile (or load from the disk cache) the kernel now; True when it is compiled.
 
@@ -296,7 +351,6 @@ def warm_up():
     if fn is None or _COMPILED.get('warm'):
         return fn is not None
     _COMPILED['warm'] = True
-    import numpy as np
     z = np.zeros(1)
     b = np.zeros(1, dtype=bool)
     rows = (np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), z, z, np.ones(1), z, b, b,
@@ -312,6 +366,13 @@ def warm_up():
                       'loop', RuntimeWarning, stacklevel=2)
         _COMPILED['loop'] = None
         return False
+    try:
+        compiled_one()(*(np.zeros(2),) * 3, np.ones(2), np.zeros(7), *rows[14:], st,
+                       np.zeros(7))
+    except Exception as exc:    # noqa: BLE001 - the one-interval call then takes the loop
+        warnings.warn(f'Numba could not compile the one-interval EMS ({exc!r}); using the '
+                      'loop', RuntimeWarning, stacklevel=2)
+        _COMPILED['one'] = None
     return True
 
 
