@@ -32,6 +32,7 @@ import threading
 
 import numpy as np
 
+from . import ems_kernel as _k
 from .params import ConfigError, FLOAT, INT, Param, STR
 
 _HEV = ('hev_parallel', 'hev_series')
@@ -290,7 +291,6 @@ def run_ems_vector(grid, params, battery, soc_window, st, use_numba=None):
     Returns (choice, outputs, the final state vector as a list); for one interval
     (floats and a row of candidates) the choice and outputs are plain numbers.
     """
-    from . import ems_kernel as _k
     one = not hasattr(grid.dt_s, '__len__')     # one interval: floats and rows of K
     if one:
         return _run_one(grid, params, battery, soc_window, st, use_numba)
@@ -403,7 +403,6 @@ def _run_one(grid, params, battery, soc_window, st, use_numba):
 
     Returns (choice, dict of floats, final state vector).
     """
-    from . import ems_kernel as _k
     loop, arrays = _k.kernel(use_numba)
     if loop is None:
         raise RuntimeError('use_numba=True but Numba is not available')
@@ -471,14 +470,33 @@ def _run_one(grid, params, battery, soc_window, st, use_numba):
                         terminal_power_cap_w=cap), st
 
 
-@functools.lru_cache(maxsize=64)
 def _loop_constants(params, battery, soc_window, use_trac, use_offs, use_meas):
+    """:func:`_loop_constants_of` looked up by the identity of the configuration objects.
+
+    An online step calls this per sample: hashing the two dataclasses (tables included)
+    cost more than the look-up; the entry keeps its objects, so an identity is never reused
+    for another configuration while it is cached.
+    """
+    key = (id(params), id(battery), soc_window, use_trac, use_offs, use_meas)
+    hit = _CONSTANTS.get(key)
+    if hit is None or hit[0] is not params or hit[1] is not battery:
+        if len(_CONSTANTS) >= 64:
+            _CONSTANTS.clear()
+        hit = _CONSTANTS[key] = (params, battery, _loop_constants_of(
+            params, battery, soc_window, use_trac, use_offs, use_meas))
+    return hit[2]
+
+
+_CONSTANTS = {}
+
+
+@functools.lru_cache(maxsize=64)
+def _loop_constants_of(params, battery, soc_window, use_trac, use_offs, use_meas):
     """Parameter and flag vectors and the battery tables of :func:`run_ems` (per config).
 
     They depend on the configuration only, so one online step after another reuses them
     (read-only for the loop).
     """
-    from . import ems_kernel as _k
     adaptive = params.strategy != 'ecms'
     start_j = params.engine_start_energy_j
     stop_j = params.traction_stop_margin * start_j
