@@ -199,7 +199,8 @@ def _warm(name, fn):
 
 def warm_up():
     """Compile (or load from the cache) both kernels now; True when they are compiled."""
-    return all(_compiled(name) is not None for name in ('parallel_rows', 'series_rows'))
+    done = [_compiled(name) is not None for name in ('parallel_rows', 'series_rows')]
+    return all(done)
 
 
 def run(name, sc, cf, *tables, n_rows, use_numba=None):

@@ -107,22 +107,3 @@ def test_chain_on_floats_equals_chain_on_arrays(config):
             'motor_torque_clipped', 'battery_clipped', 'hybrid_mode')))
         state = st_f if k % 7 else pt.initial_state()
     assert len(seen_modes) >= BRANCHES.get(config, 4)    # several branches were taken
-
-
-@pytest.mark.parametrize('config', ['hev_parallel', 'hev_series'])
-def test_hybrid_step_without_numba_equals_compiled(config, monkeypatch):
-    """The one-interval hybrid step with the Python EMS loop (no Numba) = the compiled one."""
-    from energy_models import ems_kernel, OnlineEstimator
-    from helpers import cycle
-    t, v, s = cycle('udds')
-    runs = []
-    for python_loop in (False, True):
-        if python_loop:
-            monkeypatch.setattr(ems_kernel, 'kernel', lambda use_numba=None: (
-                ems_kernel.ems_loop, False))
-        est = OnlineEstimator(powertrain(config))
-        runs.append([est.step(t[k], v[k], s[k]).outputs for k in range(250)][1:])
-    for a, b in zip(*runs):
-        assert a == b
-    assert any(row['engine_on'] for row in runs[0]) and not all(
-        row['engine_on'] for row in runs[0])

@@ -137,16 +137,18 @@ def test_python_kernels_equal_compiled():
 
 
 @pytest.mark.parametrize('config', ['hev_parallel', 'hev_series'])
-def test_step_without_numba_equals_compiled(config, monkeypatch):
+@pytest.mark.parametrize('name, soc', [('udds', None), ('us06', 0.3)])
+def test_step_without_numba_equals_compiled(config, name, soc, monkeypatch):
     """The whole one-interval hybrid step in Python (rows and EMS) = the compiled step."""
-    t, v, s = cycle('us06')
+    t, v, s = cycle(name)
+    extra = () if soc is None else (f'battery.soc_init={soc}',)
     runs = []
     for python in (False, True):
         if python:
             monkeypatch.setattr(hk, '_COMPILED', {'parallel_rows': None, 'series_rows': None})
             monkeypatch.setattr(ems_kernel, 'kernel', lambda use_numba=None: (
                 ems_kernel.ems_loop, False))
-        est = OnlineEstimator(powertrain(config, 'battery.soc_init=0.3'))
+        est = OnlineEstimator(powertrain(config, *extra))
         runs.append([est.step(t[k], v[k], s[k]).outputs for k in range(200)][1:])
     for a, b in zip(*runs):
         assert a == b
@@ -240,3 +242,20 @@ def test_source_hash_changes_with_a_helper(tmp_path, monkeypatch):
     with open(tmp_path / 'motor.py', 'a') as fh:
         fh.write('\n# changed\n')
     assert jit.source_hash() != h0
+
+
+def test_a_failing_compiler_falls_back_to_python(monkeypatch):
+    """A kernel Numba cannot compile: one RuntimeWarning, the Python source gives the rows."""
+    def broken(fn):
+        def call(*args):
+            raise TypeError('no typing for this')
+        return call
+    monkeypatch.setattr(hk, '_COMPILED', {})
+    monkeypatch.setattr(jit, 'njit', broken)
+    with pytest.warns(RuntimeWarning, match='using Python'):
+        assert hk.warm_up() is False
+    ps = powertrain('hev_series')
+    sc = np.array([[2e4, 1.0]])
+    tables = (ps._pg_row, ps._pf_row, ps._ool_pg, ps._ool_pf)
+    rows = hk.run('series_rows', sc, ps._kernel_config(), *tables, n_rows=6)
+    np.testing.assert_array_equal(rows[hk.Q_PL][0], 2e4 + ps.aux_power_w - rows[hk.Q_PG][0])
