@@ -250,11 +250,11 @@ def test_a_failing_compiler_falls_back_to_python(monkeypatch):
         def call(*args):
             raise TypeError('no typing for this')
         return call
+    ps = powertrain('hev_series')           # the EMS kernel as it is (compiled or not)
     monkeypatch.setattr(hk, '_COMPILED', {})
     monkeypatch.setattr(jit, 'njit', broken)
     with pytest.warns(RuntimeWarning, match='using Python'):
         assert hk.warm_up() is False
-    ps = powertrain('hev_series')
     sc = np.array([[2e4, 1.0]])
     tables = (ps._pg_row, ps._pf_row, ps._ool_pg, ps._ool_pf)
     rows = hk.run('series_rows', sc, ps._kernel_config(), *tables, n_rows=6)
