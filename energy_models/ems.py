@@ -32,6 +32,7 @@ import threading
 
 import numpy as np
 
+from . import ems_kernel as _k
 from .params import ConfigError, FLOAT, INT, Param, STR
 
 _HEV = ('hev_parallel', 'hev_series')
@@ -290,7 +291,6 @@ def run_ems_vector(grid, params, battery, soc_window, st, use_numba=None):
     Returns (choice, outputs, the final state vector as a list); for one interval
     (floats and a row of candidates) the choice and outputs are plain numbers.
     """
-    from . import ems_kernel as _k
     one = not hasattr(grid.dt_s, '__len__')     # one interval: floats and rows of K
     if one:
         return _run_one(grid, params, battery, soc_window, st, use_numba)
@@ -390,6 +390,7 @@ class _OneBuffers:
         self.forced, self.on_ok, self.trac, self.meas_on, self.same = (
             self.flags[i:i + 1] for i in range(5))      # same: always False
         self.st = z(11)
+        self.iv, self.res = z(7), z(7)        # ems_kernel.ems_one's inputs and outputs
         self.outs = (z(1, dtype=np.int64), z(1), z(1), z(1), z(1), z(1, dtype=bool),
                      np.full(1, math.nan))
 
@@ -402,14 +403,9 @@ def _run_one(grid, params, battery, soc_window, st, use_numba):
 
     Returns (choice, dict of floats, final state vector).
     """
-    from . import ems_kernel as _k
     loop, arrays = _k.kernel(use_numba)
     if loop is None:
         raise RuntimeError('use_numba=True but Numba is not available')
-    pf = np.asarray(grid.fuel_power_w, dtype=float)
-    pb = np.asarray(grid.battery_power_w, dtype=float)
-    pl = np.asarray(grid.terminal_power_w, dtype=float)
-    ds = np.asarray(grid.dsoc_nominal, dtype=float)
     start_j = params.engine_start_energy_j
     use_trac = bool(params.traction_stop_margin * start_j) and grid.traction is not None
     use_offs = grid.soc_ref_offset is not None and bool(params.kinetic_reference_factor)
@@ -417,14 +413,36 @@ def _run_one(grid, params, battery, soc_window, st, use_numba):
     use_meas = meas is not None and math.isfinite(meas)
     par, flags, tables = _loop_constants(params, battery, soc_window, use_trac, use_offs,
                                          use_meas)
-    row = pf.tolist()
-    on_ok = min(row[1:]) < math.inf         # some engine-on candidate is feasible
-    ds_row = ds.tolist()
-    ds_lo, ds_hi = 1.2 * min(ds_row), 1.2 * max(ds_row)
     trac = bool(grid.traction) if use_trac else False
     offs = float(grid.soc_ref_offset) if use_offs else 0.0
     meas_pl = float(meas) if use_meas else 0.0
     meas_on = bool(grid.measured_engine_on) if use_meas else False
+    one = _k.compiled_one() if arrays else None
+    if one is not None:         # one compiled call: the row minima are taken inside
+        b = getattr(_ONE, 'buffers', None)
+        if b is None:
+            b = _ONE.buffers = _OneBuffers()
+        c = np.ascontiguousarray
+        b.iv[:] = (grid.dt_s, grid.speed_mps, grid.forced_on, trac, offs, meas_pl, meas_on)
+        b.st[:] = st
+        one(c(grid.fuel_power_w, dtype=float), c(grid.battery_power_w, dtype=float),
+            c(grid.terminal_power_w, dtype=float), c(grid.dsoc_nominal, dtype=float), b.iv,
+            par, flags, *tables, b.st, b.res)
+        st = b.st.tolist()
+        res = b.res.tolist()
+        res[0], res[5] = int(res[0]), res[5] > 0.5
+        choice, soc_start, soc_end, zeta, ref, start, cap = res
+        return choice, dict(soc_start=soc_start, soc=soc_end, equivalence_factor=zeta,
+                            soc_reference=ref, engine_on=choice > 0, engine_start=start,
+                            terminal_power_cap_w=cap), st
+    pf = np.asarray(grid.fuel_power_w, dtype=float)
+    pb = np.asarray(grid.battery_power_w, dtype=float)
+    pl = np.asarray(grid.terminal_power_w, dtype=float)
+    ds = np.asarray(grid.dsoc_nominal, dtype=float)
+    row = pf.tolist()
+    on_ok = min(row[1:]) < math.inf         # some engine-on candidate is feasible
+    ds_row = ds.tolist()
+    ds_lo, ds_hi = 1.2 * min(ds_row), 1.2 * max(ds_row)
     if arrays:
         b = getattr(_ONE, 'buffers', None)
         if b is None:
@@ -452,14 +470,33 @@ def _run_one(grid, params, battery, soc_window, st, use_numba):
                         terminal_power_cap_w=cap), st
 
 
-@functools.lru_cache(maxsize=64)
 def _loop_constants(params, battery, soc_window, use_trac, use_offs, use_meas):
+    """:func:`_loop_constants_of` looked up by the identity of the configuration objects.
+
+    An online step calls this per sample: hashing the two dataclasses (tables included)
+    cost more than the look-up; the entry keeps its objects, so an identity is never reused
+    for another configuration while it is cached.
+    """
+    key = (id(params), id(battery), soc_window, use_trac, use_offs, use_meas)
+    hit = _CONSTANTS.get(key)
+    if hit is None or hit[0] is not params or hit[1] is not battery:
+        if len(_CONSTANTS) >= 64:
+            _CONSTANTS.clear()
+        hit = _CONSTANTS[key] = (params, battery, _loop_constants_of(
+            params, battery, soc_window, use_trac, use_offs, use_meas))
+    return hit[2]
+
+
+_CONSTANTS = {}
+
+
+@functools.lru_cache(maxsize=64)
+def _loop_constants_of(params, battery, soc_window, use_trac, use_offs, use_meas):
     """Parameter and flag vectors and the battery tables of :func:`run_ems` (per config).
 
     They depend on the configuration only, so one online step after another reuses them
     (read-only for the loop).
     """
-    from . import ems_kernel as _k
     adaptive = params.strategy != 'ecms'
     start_j = params.engine_start_energy_j
     stop_j = params.traction_stop_margin * start_j
