@@ -630,3 +630,50 @@ def test_float64_columns_equal_one_topic_at_a_time(tmp_path, storage):
             raw = con.execute('SELECT data FROM messages ORDER BY id').fetchall()
         assert [bytes(r[0]) for r in raw[:3]] == [bag_io.encode_float64([c[0]])[0]
                                                   for c in cols]
+
+
+def test_mcap_chunks_built_by_numpy_equal_rosbags_bytes(tmp_path):
+    """The numpy MCAP path writes the bytes of rosbags' per-message ``McapWriter.write``.
+
+    Several batches (Float64 columns of 3 topics, a 2nd type added midway, messages
+    written by rosbags one by one in between) over three 1 MiB chunks: the ``.mcap`` files and
+    metadata.yaml are identical to those of the same calls through rosbags message by
+    message, and rosbags reads every message back.
+    """
+    rng = np.random.default_rng(4)
+    n = 12_000
+    names = ['energy/wheel_power', 'energy/fuel_power', 'energy/fuel_energy']
+    cols = [rng.normal(0, 1e4, n) for _ in names]
+    t_ns = 1_700_000_000_000_000_123 + np.arange(n, dtype=np.int64) * 5_000_001
+    wide = [bytes(rng.integers(0, 256, 60, dtype=np.uint8)) for _ in range(n // 2)]
+
+    def write(path, fast):
+        with bag_io.BagWriter(path, storage='mcap') as w:
+            if not fast:
+                w._fast = lambda: None
+            for part in (slice(0, 2000), slice(2000, n // 2)):
+                w.write_float64_columns(names, t_ns[part], [c[part] for c in cols])
+                w.write_batch('raw', bag_io.FLOAT64, t_ns[part][:3],
+                              bag_io.encode_float64(cols[0][part][:3]))
+            w.write_float64('single', t_ns[n // 2:n // 2 + 1], [1.5])
+            for t in t_ns[n // 2:n // 2 + 3].tolist():         # rosbags' own write
+                w.write_raw('alone', bag_io.FLOAT64, t, bag_io.encode_float64([t])[0])
+            w.write_batch('other', 'std_msgs/msg/String', t_ns[:len(wide)], wide)
+            w.write_float64_columns(names, t_ns[n // 2:], [c[n // 2:] for c in cols])
+
+    write(tmp_path / 'fast' / 'b', True)
+    write(tmp_path / 'slow' / 'b', False)
+    for name in ('b.mcap', 'metadata.yaml'):
+        got = (tmp_path / 'fast' / 'b' / name).read_bytes()
+        assert got == (tmp_path / 'slow' / 'b' / name).read_bytes(), name
+    assert (tmp_path / 'fast' / 'b' / 'b.mcap').stat().st_size > 2 * 2**20
+    with bag_io.open_bag(tmp_path / 'fast' / 'b') as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        got = {}
+        for conn, t, raw in reader.messages():
+            got.setdefault(conn.topic, []).append((t, raw))
+    assert counts['/energy/fuel_power'] == n and len(got['/energy/fuel_power']) == n
+    for topic, c in zip(names, cols):
+        np.testing.assert_array_equal([t for t, _ in got['/' + topic]], t_ns)
+        np.testing.assert_array_equal(bag_io.decode_float64([r for _, r in got['/' + topic]]),
+                                      c)

@@ -12,9 +12,10 @@ big-endian message, falls back to ``rosbags`` (the fast path is tested equal to 
 Corrupt, truncated or unreadable bags raise :class:`BagError` (a ``ValueError``: the CLI prints
 one line and exits 2).
 """
-from collections import Counter
+from collections import Counter, defaultdict
 from contextlib import contextmanager
 import functools
+from io import BytesIO
 import json
 from pathlib import Path
 import sqlite3
@@ -28,6 +29,11 @@ STORAGES = ('sqlite3', 'mcap')
 NS = 1_000_000_000
 
 _F64_RECORD = np.dtype([('hdr', '<u4'), ('data', '<f8')])      # 12 bytes, packed
+# MCAP Message record up to its data: opcode 0x05, record length, channel id, sequence,
+# log time, publish time (little-endian, packed: 31 bytes)
+_MCAP_MSG_HEAD = [('op', 'u1'), ('length', '<u8'), ('channel', '<u2'), ('sequence', '<u4'),
+                  ('log_time', '<u8'), ('publish_time', '<u8')]
+MCAP_CHUNK_BYTES = 2**20         # rosbags' chunk size (closes a chunk past 1 MiB)
 _LE_HDR_U32 = int.from_bytes(CDR_LE, 'little')
 
 
@@ -407,7 +413,11 @@ class BagWriter:
     """A rosbag2 writer (sqlite3 or mcap, optional zstd compression) with batch helpers.
 
     ``topic(name, msgtype)`` adds a connection once; ``write_batch`` writes many serialised
-    messages (sqlite3: one ``executemany``); ``write_float64`` encodes with numpy.
+    messages; ``write_float64`` encodes with numpy. Batches of fixed-size messages bypass
+    rosbags' per-message ``write`` (without compression): sqlite3 gets one ``INSERT ...
+    SELECT`` per batch, mcap whole chunks built with numpy (:meth:`_mcap_fixed`). Both reach
+    rosbags' writer internals (storage cursor, pending chunk, counts: rosbags 0.11.9, pinned);
+    the bags are tested equal to the per-message path.
     """
 
     def __init__(self, path, storage='sqlite3', store=None, compression=None):
@@ -429,6 +439,122 @@ class BagWriter:
         self.compressed = bool(compression)
         self.writer.open()
         self.connections = {}
+
+    def _fast(self):
+        """'sqlite3' or 'mcap' when batches may bypass rosbags' per-message writer, else None."""
+        if self.compressed:
+            return None
+        st = self.writer.storage
+        if self.storage == 'sqlite3' and getattr(st, 'cursor', None) is not None:
+            return 'sqlite3'
+        if self.storage == 'mcap' and all(hasattr(st, a) for a in (
+                'chunk', 'chunks', 'bio', 'channel_stats', 'close_chunk', 'compressor')):
+            return 'mcap'
+        return None
+
+    def _count(self, ids, t_ns):
+        """Per-connection counts and the time range of messages written around ``write``."""
+        w = self.writer
+        for cid, k in zip(*np.unique(ids, return_counts=True)):
+            w.counts[int(cid)] += int(k)
+        w.min_timestamp = min(w.min_timestamp, int(t_ns.min()))
+        w.max_timestamp = max(w.max_timestamp, int(t_ns.max()))
+
+    def _mcap_fixed(self, ids, t_ns, blob, width):
+        """Write fixed-size messages, in the given order, as MCAP chunks built with numpy.
+
+        ``ids`` connection id and ``t_ns`` stamp of each message, ``blob`` their payloads
+        back to back (``width`` bytes each). The bytes are those of rosbags'
+        ``McapWriter.write`` called once per message (tested): Message records with sequence
+        0 and publish time = log time, a chunk closed after the message that takes it past
+        :data:`MCAP_CHUNK_BYTES`, then one Message Index per channel (in order of first
+        appearance) and a Chunk Index for the summary. The pending chunk (schema/channel
+        records, messages written one by one) is continued, and what is left after the last
+        full chunk stays pending, so later writes and ``close`` carry on as rosbags does.
+        """
+        st = self.writer.storage
+        ids = np.asarray(ids, dtype=np.uint16)
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        n = len(t_ns)
+        rec_dt = np.dtype(_MCAP_MSG_HEAD + [('data', f'V{width}')])
+        size = rec_dt.itemsize
+        rec = np.empty(n, dtype=rec_dt)
+        rec['op'] = 0x05
+        rec['length'] = size - 9
+        rec['channel'] = ids
+        rec['sequence'] = 0
+        rec['log_time'] = rec['publish_time'] = t_ns
+        rec['data'] = np.frombuffer(blob, dtype=f'V{width}')
+        recs = memoryview(rec.view(np.uint8).reshape(-1))
+        pend = st.chunk
+        prefix = pend.bio.getvalue()
+        prev = {cid: np.array(v, dtype='<u8').reshape(-1, 2) for cid, v in pend.msgs.items()}
+        t_lo, t_hi = pend.message_start_time, pend.message_end_time
+        a = 0
+        while a < n:
+            m = min(n - a, max(0, MCAP_CHUNK_BYTES - len(prefix)) // size + 1)
+            t_lo = min(t_lo, int(t_ns[a:a + m].min()))
+            t_hi = max(t_hi, int(t_ns[a:a + m].max()))
+            offsets = len(prefix) + np.arange(m, dtype=np.uint64) * size
+            ids_c, t_c = ids[a:a + m], t_ns[a:a + m]
+            first = np.unique(ids_c, return_index=True)
+            order = list(prev) + [int(c) for c in first[0][np.argsort(first[1])]
+                                  if int(c) not in prev]
+            index = {}
+            for cid in order:
+                sel = ids_c == cid
+                pairs = np.empty((int(np.count_nonzero(sel)), 2), dtype='<u8')
+                pairs[:, 0] = t_c[sel]
+                pairs[:, 1] = offsets[sel]
+                st.channel_stats[cid] += len(pairs)
+                index[cid] = np.concatenate([prev[cid], pairs]) if cid in prev else pairs
+            data = prefix + bytes(recs[a * size:(a + m) * size])
+            a += m
+            if a == n and len(data) <= MCAP_CHUNK_BYTES:    # not full: stays pending
+                pend.bio = BytesIO()
+                pend.bio.write(data)
+                pend.msgs = defaultdict(list, {cid: list(map(tuple, v.tolist()))
+                                               for cid, v in index.items()})
+                pend.message_start_time, pend.message_end_time = t_lo, t_hi
+                break
+            self._mcap_chunk(st, data, t_lo, t_hi, index)
+            prefix, prev = b'', {}
+            t_lo, t_hi = 2**63 - 1, 0
+            pend.bio, pend.msgs = BytesIO(), defaultdict(list)
+            pend.message_start_time, pend.message_end_time = t_lo, t_hi
+        st.message_start_time = min(st.message_start_time, int(t_ns.min()))
+        st.message_end_time = max(st.message_end_time, int(t_ns.max()))
+        self._count(ids, t_ns)
+
+    @staticmethod
+    def _mcap_chunk(st, data, t_lo, t_hi, index):
+        """Chunk record and Message Indexes of ``data`` at the end of the file (as rosbags)."""
+        compressed = st.compressor(data)
+        comp = st.compression.encode()
+        body = (np.array([t_lo, t_hi, len(data)], dtype='<u8').tobytes() + bytes(4) +
+                len(comp).to_bytes(4, 'little') + comp + len(compressed).to_bytes(8, 'little'))
+        bio = st.bio
+        chunk_start = bio.tell()
+        bio.write(b'\x06' + (len(body) + len(compressed)).to_bytes(8, 'little'))
+        bio.write(body)
+        bio.write(compressed)
+        chunk_end = bio.tell()
+        offsets = []
+        for cid, pairs in index.items():
+            offsets.append((cid, bio.tell()))
+            raw = pairs.astype('<u8').tobytes()
+            bio.write(b'\x07' + (6 + len(raw)).to_bytes(8, 'little') +
+                      cid.to_bytes(2, 'little') + len(raw).to_bytes(4, 'little') + raw)
+        ci = BytesIO()
+        ci.write(np.array([t_lo, t_hi, chunk_start, chunk_end - chunk_start],
+                          dtype='<u8').tobytes())
+        ci.write((len(offsets) * 10).to_bytes(4, 'little'))
+        for cid, off in offsets:
+            ci.write(cid.to_bytes(2, 'little') + off.to_bytes(8, 'little'))
+        ci.write((bio.tell() - chunk_end).to_bytes(8, 'little'))
+        ci.write(len(comp).to_bytes(4, 'little') + comp)
+        ci.write(len(compressed).to_bytes(8, 'little') + len(data).to_bytes(8, 'little'))
+        st.chunks.append(ci)
 
     def topic(self, name, msgtype, msgdef=None, rihs01=None):
         """Connection for ``name`` (added on first use; stored fully qualified, ``/name``)."""
@@ -457,10 +583,14 @@ class BagWriter:
         if not len(t_ns):
             return
         w = self.writer
-        cursor = getattr(w.storage, 'cursor', None)
-        if self.storage == 'sqlite3' and not self.compressed and cursor is not None:
+        fast = self._fast()
+        fixed = len(set(map(len, datas))) == 1
+        if fast == 'mcap' and fixed:
+            self._mcap_fixed(np.full(len(t_ns), conn.id), t_ns, b''.join(datas), len(datas[0]))
+        elif fast == 'sqlite3':
+            cursor = w.storage.cursor
             width = len(datas[0])
-            if len(set(map(len, datas))) == 1:
+            if fixed:
                 # fixed-size messages (Float64, BatteryState templates): one statement that
                 # slices one blob, so the rows are made in C (about 10x executemany)
                 cursor.execute(
@@ -530,10 +660,13 @@ class BagWriter:
         blob = encode_float64_blob(np.column_stack([np.asarray(c, dtype=float).reshape(n)
                                                     for c in columns]))
         w = self.writer
-        cursor = getattr(w.storage, 'cursor', None)
-        if self.storage == 'sqlite3' and not self.compressed and cursor is not None:
+        fast = self._fast()
+        if fast == 'mcap':
+            self._mcap_fixed(np.tile(np.array([c.id for c in conns]), n), np.repeat(t_ns, k),
+                             blob, 12)
+        elif fast == 'sqlite3':
             # the CROSS JOIN keeps json_each(stamps) the outer loop: rows stamp-major
-            cursor.execute(
+            w.storage.cursor.execute(
                 'INSERT INTO messages (topic_id, timestamp, data) '
                 'SELECT tp.value, st.value, substr(?, (st.key * ? + tp.key) * 12 + 1, 12) '
                 'FROM json_each(?) AS st CROSS JOIN json_each(?) AS tp',

@@ -123,29 +123,58 @@ class _Aligner:
 
 
 class _Decimator:
-    """Bounded copy of a long series for plotting: every ``stride``-th row."""
+    """Bounded copy of a long series for plotting that keeps the peaks of every column.
+
+    Samples are grouped in blocks of ``stride`` consecutive rows (``stride`` starts at 1);
+    of each block only its first and last rows and the rows where a plotted column has its
+    minimum or maximum are kept (M4, as :func:`nodes.common.plots.minmax_columns` does per
+    pixel column), so no extreme is lost. When more than ``2 * max_points`` rows are kept,
+    the stride doubles until at most ``max_points`` remain: the kept rows are reduced the same
+    way (the extremes of a block are among those of its two halves).
+    """
 
     def __init__(self, max_points=20000):
         self.max_points = max_points
         self.stride = 1
         self.seen = 0
-        self.data = {}
+        self.kept = 0
+        self.parts = []          # (sample indices, {column: values}) per chunk
+
+    def _select(self, idx, part):
+        """Rows of one part to keep for blocks of ``stride`` samples."""
+        from nodes.common.plots import run_extremes
+        block = idx // self.stride
+        starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
+        picks = [starts, np.r_[starts[1:], len(idx)] - 1]
+        picks += [run_extremes(starts, v) for k, v in part.items() if k not in ('t_s', 'dt_s')]
+        return np.unique(np.concatenate(picks))
 
     def add(self, cols):
         n = len(cols['t_s'])
+        if not n:
+            return
         idx = np.arange(self.seen, self.seen + n)
-        pick = (idx % self.stride) == 0
-        for k in PLOT_KEYS:
-            if k in cols:
-                self.data.setdefault(k, []).append(np.asarray(cols[k])[pick])
         self.seen += n
-        if sum(len(a) for a in self.data.get('t_s', [])) > 2 * self.max_points:
-            for k, parts in self.data.items():
-                self.data[k] = [np.concatenate(parts)[::2]]
-            self.stride *= 2
+        part = {k: np.asarray(cols[k], dtype=float) for k in PLOT_KEYS if k in cols}
+        keep = self._select(idx, part)
+        self.parts.append((idx[keep], {k: v[keep] for k, v in part.items()}))
+        self.kept += len(keep)
+        if self.kept > 2 * self.max_points:
+            idx, part = self._joined()
+            while len(idx) > self.max_points:
+                self.stride *= 2
+                keep = self._select(idx, part)
+                idx, part = idx[keep], {k: v[keep] for k, v in part.items()}
+            self.parts, self.kept = [(idx, part)], len(idx)
+
+    def _joined(self):
+        keys = [k for k in PLOT_KEYS if any(k in p for _, p in self.parts)]
+        idx = np.concatenate([i for i, _ in self.parts])
+        return idx, {k: np.concatenate([p[k] if k in p else np.full(len(i), np.nan)
+                                        for i, p in self.parts]) for k in keys}
 
     def series(self):
-        return {k: np.concatenate(v) for k, v in self.data.items()}
+        return self._joined()[1] if self.parts else {}
 
 
 class _Keeper:
@@ -591,13 +620,14 @@ class _Evaluator:
 
 
 def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_messages=200_000,
-                 progress=None, storage=None, table=True, bag_out=True, plot=True,
+                 progress=None, storage='mcap', table=True, bag_out=True, plot=True,
                  state=None, node_params=None, keep_outputs=False, sinks=()):
     """Evaluate ``powertrain`` over the bag at ``bag``; returns an :class:`EvalResult`.
 
     ``topic_map`` a :class:`nodes.bags.topics.TopicMap` (default: node topic names);
     ``out_dir`` (optional) receives ``outputs.csv``/``.parquet``, the output bag
-    ``outputs_bag/`` (``storage`` default: the input's) and ``evaluate.png`` (the CLI adds
+    ``outputs_bag/`` (``storage`` 'mcap', the default, as ROS 2 Jazzy's ``ros2 bag record``,
+    or 'sqlite3') and ``evaluate.png`` (the CLI adds
     ``summary.json``); ``table``/``bag_out``/``plot`` switch those off;
     ``progress`` True/False/None (None: a tqdm bar only when stderr is a terminal);
     ``node_params`` the ``node.*`` parameters of the vehicle file (input age limit, gap,
@@ -627,9 +657,7 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
                 ob = out_dir / 'outputs_bag'
                 if ob.exists():     # never delete what this run did not create
                     raise BagError(f'{ob} exists already: choose a new output directory')
-                st = storage or ('mcap' if any(p.suffix == '.mcap' for p in
-                                               bag_io.bag_paths(bag)) else 'sqlite3')
-                sinks.append(BagSink(ob, st, powertrain))
+                sinks.append(BagSink(ob, storage or 'mcap', powertrain))
             if plot:
                 decim = _Decimator()
                 sinks.append(decim)

@@ -74,6 +74,8 @@ def register(sub):
     p.add_argument('--chunk', type=int, default=200_000, metavar='N',
                    help='messages per chunk (memory bound)')
     p.add_argument('--no-bag', action='store_true', help='do not write the output bag')
+    p.add_argument('--out-storage', choices=STORAGES, default='mcap',
+                   help='storage of outputs_bag/ (default mcap, as ros2 bag in Jazzy)')
     p.add_argument('--no-table', action='store_true', help='do not write the table')
     p.add_argument('--no-plot', action='store_true', help='do not write the plot')
     _force(p, 'an earlier output of evaluate at --out')
@@ -177,7 +179,8 @@ def run_evaluate(args):
     with _staged(args, *_inputs(args)) as out:
         res = evaluate_file(args.bag, args.config, args.set, args.topics, out_dir=out,
                             chunk_messages=args.chunk, table=not args.no_table,
-                            bag_out=not args.no_bag, plot=not args.no_plot)
+                            bag_out=not args.no_bag, plot=not args.no_plot,
+                            storage=args.out_storage)
         _write_summary(out, res.summary, res.report)
     _emit(args, res.summary, res.report, Path(args.bag).name)
     return 0

@@ -244,9 +244,14 @@ def describe_os_error(exc):
     return what
 
 
-def save_figure(fig, path, dpi=100):
-    """Save a matplotlib figure atomically; the format follows the suffix (default PNG)."""
+def save_figure(fig, path, dpi=100, **kwargs):
+    """Save a matplotlib figure atomically; the format follows the suffix (default PNG).
+
+    ``kwargs`` go to ``fig.savefig`` (``pil_kwargs`` only for PNG, the format that uses it).
+    """
     fmt = Path(path).suffix.lstrip('.').lower() or 'png'
+    if fmt != 'png':
+        kwargs.pop('pil_kwargs', None)
     with atomic_file(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=fmt)
+        fig.savefig(tmp, dpi=dpi, format=fmt, **kwargs)
     return Path(path)

@@ -13,21 +13,98 @@ def _pyplot():
     return plt
 
 
+# fixed margins [inch] of the stacked panels (what tight_layout finds for these figures):
+# y tick labels and label on the left, the x label below, the title above
+MARGINS_IN = dict(left=0.75, right=0.16, bottom=0.5, top=0.32, gap=0.3)
+PNG_COMPRESS_LEVEL = 3       # zlib level of the PNG: half the time of 6, the same pixels
+DPI = 110
+
+
+def _figure(plt, n):
+    """``n`` stacked panels sharing x, 10 in wide, placed by :func:`_margins`."""
+    fig, axes = plt.subplots(n, 1, figsize=(10, 2.3 * n), sharex=True)
+    _margins(fig)
+    return fig, axes
+
+
+def _line(ax, x, y, *args, **kwargs):
+    """``ax.plot`` of ``(x, y)`` reduced to the panel's pixel columns (:func:`minmax_columns`)."""
+    fig = ax.figure
+    columns = max(1, int(np.ceil(ax.get_position().width * fig.get_size_inches()[0] * DPI)))
+    return ax.plot(*minmax_columns(x, y, columns), *args, **kwargs)
+
+
+def _margins(fig):
+    """Place the panels with :data:`MARGINS_IN` (no layout pass: the figure renders once)."""
+    w, h = fig.get_size_inches()
+    m = MARGINS_IN
+    n = len(fig.axes)
+    height = (h - m['bottom'] - m['top'] - (n - 1) * m['gap']) / n
+    fig.subplots_adjust(left=m['left'] / w, right=1 - m['right'] / w, bottom=m['bottom'] / h,
+                        top=1 - m['top'] / h, hspace=m['gap'] / height)
+
+
 def _finish(plt, fig, axes, path, title):
-    """Grid, legends (where a panel has labels), title; save the PNG at ``path``."""
+    """Grid, legends (where a panel has labels), title; save the PNG at ``path``.
+
+    The layout is fixed (:func:`_margins`) rather than ``tight_layout``, which measures every
+    tick label by drawing the figure once more before ``savefig`` draws it.
+    """
     for ax in axes:
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc='upper right')
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
     path = Path(path)
     try:
-        save_figure(fig, path, dpi=110)
+        save_figure(fig, path, dpi=DPI, pil_kwargs={'compress_level': PNG_COMPRESS_LEVEL})
     finally:
         plt.close(fig)
     return path
+
+
+def run_extremes(starts, y):
+    """Indices of the first minimum and the first maximum of ``y`` in each run.
+
+    Runs are consecutive slices of ``y`` beginning at the sorted indices ``starts``
+    (``starts[0] == 0``); NaN is ignored (a run of NaNs has neither). O(n), no sort.
+    """
+    y = np.asarray(y, dtype=float)
+    starts = np.asarray(starts, dtype=np.int64)
+    if not len(y):
+        return np.empty(0, np.int64)
+    run = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(y)]))
+    picks = []
+    for reduce in (np.fmin, np.fmax):
+        hit = np.flatnonzero(y == reduce.reduceat(y, starts)[run])
+        first = np.r_[True, run[hit][1:] != run[hit][:-1]] if len(hit) else []
+        picks.append(hit[first])
+    return np.concatenate(picks)
+
+
+def minmax_columns(x, y, columns):
+    """``(x, y)`` reduced to at most four points per pixel column, keeping every peak.
+
+    The x range is cut into ``columns`` equal bins; each bin with points keeps its first and
+    last point and the first occurrence of its minimum and of its maximum of ``y`` (NaN
+    ignored; a bin of NaNs keeps its NaNs there so the line still breaks), in time order
+    (M4 aggregation). Drawn as a line, the result covers in every column the span the full
+    series covers, and joins the neighbouring columns as it does. Series of at most
+    ``4 * columns`` points are returned as they are.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = len(x)
+    if n <= 4 * columns or not np.isfinite(x).all() or x[-1] <= x[0]:
+        return x, y
+    col = np.minimum(((x - x[0]) / (x[-1] - x[0]) * columns).astype(np.int64), columns - 1)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    if np.any(np.diff(col[starts]) < 0):      # x not monotonic: leave it to Agg
+        return x, y
+    ends = np.r_[starts[1:], n]
+    keep = np.unique(np.r_[starts, ends - 1, run_extremes(starts, y)])
+    return x[keep], y[keep]
 
 
 def plot_runs(runs, path, title=''):
@@ -39,23 +116,23 @@ def plot_runs(runs, path, title=''):
     plt = _pyplot()
     has_soc = any('soc' in out for _, out in runs)
     n = 4 if has_soc else 3
-    fig, axes = plt.subplots(n, 1, figsize=(10, 2.3 * n), sharex=True)
+    fig, axes = _figure(plt, n)
     ax_v, ax_p, *rest = axes
     ax_e = rest[-1]
     for label, out in runs:
         t = out['t_s']
-        ax_v.plot(t, out['speed_mps'] * 3.6, lw=0.8, label=label)
+        _line(ax_v, t, out['speed_mps'] * 3.6, lw=0.8, label=label)
         for key, style in (('fuel_power_w', '-'), ('electric_power_w', '-'),
                            ('metabolic_power_w', '-')):
             if key in out:
-                ax_p.plot(t, out[key] / 1e3, style, lw=0.7,
-                          label=f'{label}: {key.replace("_power_w", "")}')
-                ax_e.plot(t, np.cumsum(out[key] * out['dt_s']) / 1e6, lw=0.9,
-                          label=f'{label}: {key.replace("_power_w", "")}')
+                _line(ax_p, t, out[key] / 1e3, style, lw=0.7,
+                      label=f'{label}: {key.replace("_power_w", "")}')
+                _line(ax_e, t, np.cumsum(out[key] * out['dt_s']) / 1e6, lw=0.9,
+                      label=f'{label}: {key.replace("_power_w", "")}')
         if has_soc and 'soc' in out:
-            rest[0].plot(t, out['soc'], lw=0.9, label=label)
-    ax_p.plot(runs[0][1]['t_s'], runs[0][1]['wheel_power_w'] / 1e3, 'k', lw=0.4, alpha=0.5,
-              label='wheel (first run)')
+            _line(rest[0], t, out['soc'], lw=0.9, label=label)
+    _line(ax_p, runs[0][1]['t_s'], runs[0][1]['wheel_power_w'] / 1e3, 'k', lw=0.4, alpha=0.5,
+          label='wheel (first run)')
     ax_v.set_ylabel('speed [km/h]')
     ax_p.set_ylabel('power [kW]')
     ax_e.set_ylabel('cumulative [MJ]')
@@ -77,21 +154,21 @@ def plot_evaluation(series, path, title=''):
     state_keys = [k for k in ('soc', 'soc_measured', 'equivalence_factor', 'fatigue')
                   if k in series and np.isfinite(series[k]).any()]
     n = 4 if state_keys else 3
-    fig, axes = plt.subplots(n, 1, figsize=(10, 2.3 * n), sharex=True)
+    fig, axes = _figure(plt, n)
     t = series['t_s'] - series['t_s'][0]
-    axes[0].plot(t, series['speed_mps'] * 3.6, lw=0.8)
+    _line(axes[0], t, series['speed_mps'] * 3.6, lw=0.8)
     axes[0].set_ylabel('speed [km/h]')
     for key in ('wheel_power_w', 'fuel_power_w', 'electric_power_w', 'metabolic_power_w'):
         if key in series:
-            axes[1].plot(t, series[key] / 1e3, lw=0.6, label=key.replace('_power_w', ''))
+            _line(axes[1], t, series[key] / 1e3, lw=0.6, label=key.replace('_power_w', ''))
     axes[1].set_ylabel('power [kW]')
     if state_keys:
         for key in state_keys:
-            axes[2].plot(t, series[key], lw=0.9, label=key)
+            _line(axes[2], t, series[key], lw=0.9, label=key)
         axes[2].set_ylabel('SoC / ζ / fatigue [-]')
     for key in ('wheel_energy_j', 'fuel_energy_j', 'battery_energy_j', 'metabolic_energy_j'):
         if key in series:
-            axes[-1].plot(t, series[key] / 1e6, lw=0.9, label=key.replace('_energy_j', ''))
+            _line(axes[-1], t, series[key] / 1e6, lw=0.9, label=key.replace('_energy_j', ''))
     axes[-1].set_ylabel('cumulative [MJ]')
     axes[-1].set_xlabel('time since start [s]')
     return _finish(plt, fig, axes, path, title)
