@@ -677,3 +677,50 @@ def test_mcap_chunks_built_by_numpy_equal_rosbags_bytes(tmp_path):
         np.testing.assert_array_equal([t for t, _ in got['/' + topic]], t_ns)
         np.testing.assert_array_equal(bag_io.decode_float64([r for _, r in got['/' + topic]]),
                                       c)
+
+
+def test_table_csv_bytes_equal_pyarrow_float_writer(tmp_path):
+    """Integral columns printed as integers give the bytes of pyarrow's float64 CSV writer.
+
+    Chunks mix integral columns (flags, zeros, values near the 2**31 limit) with -0.0, NaN,
+    inf, 1e10 and fractions; the reference is ``pyarrow.csv.CSVWriter`` of the float table.
+    """
+    pa = pytest.importorskip('pyarrow')
+    pcsv = pytest.importorskip('pyarrow.csv')
+    from nodes.bags.evaluate import EXACT_INT_TEXT, TableSink, _arrow_table
+    rng = np.random.default_rng(8)
+    n = 500
+    edge = np.array([EXACT_INT_TEXT - 1, -(EXACT_INT_TEXT - 1), 1e9, 99999.0, 0.0])
+    chunks = []
+    for k in range(4):
+        c = {'t_s': np.arange(k * n, (k + 1) * n) * 0.005,
+             'gear': rng.integers(0, 6, n).astype(float),
+             'zero': np.zeros(n),
+             'edge': np.resize(edge, n),
+             'power_w': rng.normal(0, 1e4, n)}
+        c['odd'] = rng.integers(-5, 5, n).astype(float)
+        c['odd'][k] = (-0.0, np.nan, np.inf, 1e10)[k]           # each breaks the int path
+        if k == 2:
+            c['edge'][7] = EXACT_INT_TEXT
+        chunks.append(c)
+    sink = TableSink(tmp_path)
+    for c in chunks:
+        sink.add(c)
+    sink.close()
+    ref = tmp_path / 'ref.csv'
+    names = list(chunks[0])
+    schema = _arrow_table(pa, names, [chunks[0][k] for k in names]).schema
+    with pcsv.CSVWriter(str(ref), schema) as w:
+        for c in chunks:
+            w.write_table(_arrow_table(pa, names, [c[k] for k in names]))
+    got = (tmp_path / 'outputs.csv').read_bytes()
+    assert got == ref.read_bytes()
+    assert b',-0\n' in got
+    from nodes.bags.evaluate import _integer_columns
+    arrays = [chunks[2][k] for k in names]
+    types = dict(zip(names, _integer_columns(pa, _arrow_table(pa, names, arrays),
+                                             arrays).schema.types))
+    assert types['gear'] == types['zero'] == pa.int64()       # the integer path is taken
+    assert types['edge'] == types['odd'] == types['power_w'] == pa.float64()
+    table = np.genfromtxt(tmp_path / 'outputs.csv', delimiter=',', names=True)
+    np.testing.assert_array_equal(table['gear'], np.concatenate([c['gear'] for c in chunks]))

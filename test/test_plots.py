@@ -3,6 +3,8 @@
 Independent check: the minimum and maximum of the full-resolution series in every pixel
 column (or block of samples), computed here with a plain loop, against what is drawn/kept.
 """
+import os
+
 import numpy as np
 import pytest
 
@@ -76,6 +78,9 @@ def test_plot_evaluation_draws_every_peak_and_renders_once(tmp_path, monkeypatch
                   fuel_energy_j=np.cumsum(np.ones(n)))
     out = plots.plot_evaluation(series, tmp_path / 'e.png', title='spiky')
     assert out.stat().st_size > 0 and draws == [1]
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~umask       # as any new file, not 0600
     (speed,), (power,), (energy,) = kept[0]
     columns = int(np.ceil((1 - (plots.MARGINS_IN['left'] + plots.MARGINS_IN['right']) / 10)
                           * 10 * plots.DPI))

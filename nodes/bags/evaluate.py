@@ -273,6 +273,27 @@ def _arrow_table(pa, names, arrays):
     return pa.Table.from_arrays(cols, names=list(names))
 
 
+EXACT_INT_TEXT = 2**31      # below it, integral doubles print as integers do (tested)
+
+
+def _integer_columns(pa, table, arrays):
+    """``table`` with the integral float columns of this chunk as int64, for the CSV only.
+
+    pyarrow prints an integral double below :data:`EXACT_INT_TEXT` in magnitude with the
+    same characters as the integer (``3.0`` -> ``3``), in half the time: flags, gears, modes
+    and all-zero columns; -0.0 (printed ``-0``), NaN and inf keep the float path. The CSV
+    bytes are those of the float table (tested); Parquet keeps float64.
+    """
+    cols = []
+    for col, a in zip(table.columns, arrays):
+        whole = np.all((a == np.trunc(a)) & (np.abs(a) < EXACT_INT_TEXT))
+        if whole and not np.signbit(a).any():
+            col = pa.Array.from_buffers(pa.int64(), len(a),
+                                        [None, pa.py_buffer(a.astype(np.int64))])
+        cols.append(col)
+    return pa.Table.from_arrays(cols, names=table.column_names)
+
+
 class TableSink(_WorkerSink):
     """Incremental CSV (and Parquet when pyarrow is importable) of the per-interval outputs."""
 
@@ -306,14 +327,16 @@ class TableSink(_WorkerSink):
             import pyarrow.csv as pcsv
             import pyarrow.parquet as pq
             table = _arrow_table(pa, self.columns, arrays)
-            if self._csv is None:
-                self._csv = pcsv.CSVWriter(str(self.csv_path), table.schema)
+            first = self._csv is None
+            if first:
+                self._csv = pa.OSFile(str(self.csv_path), 'wb')
                 if self.parquet:
                     # no dictionary pages: float columns rarely repeat, and trying costs
                     # 5x the time of the plain encoding (files come out smaller, too)
                     self._pq = pq.ParquetWriter(str(self.parquet_path), table.schema,
                                                 use_dictionary=False)
-            self._csv.write_table(table)
+            pcsv.write_csv(_integer_columns(pa, table, arrays), self._csv,
+                           pcsv.WriteOptions(include_header=first))
             if self._pq is not None:
                 self._pq.write_table(table)
         else:

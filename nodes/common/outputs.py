@@ -219,6 +219,9 @@ def atomic_file(path, mode='w'):
     fd, tmp = tempfile.mkstemp(prefix=f'{path.name}.', suffix='.tmp', dir=str(path.parent))
     os.close(fd)
     tmp = Path(tmp)
+    umask = os.umask(0o022)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it 0600: give it a new file's mode
     try:
         yield tmp
         os.replace(tmp, path)
