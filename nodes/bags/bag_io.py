@@ -439,6 +439,7 @@ class BagWriter:
         self.compressed = bool(compression)
         self.writer.open()
         self.connections = {}
+        self._pending = None        # the open MCAP chunk of _mcap_fixed
 
     def _fast(self):
         """'sqlite3' or 'mcap' when batches may bypass rosbags' per-message writer, else None."""
@@ -468,9 +469,10 @@ class BagWriter:
         ``McapWriter.write`` called once per message (tested): Message records with sequence
         0 and publish time = log time, a chunk closed after the message that takes it past
         :data:`MCAP_CHUNK_BYTES`, then one Message Index per channel (in order of first
-        appearance) and a Chunk Index for the summary. The pending chunk (schema/channel
-        records, messages written one by one) is continued, and what is left after the last
-        full chunk stays pending, so later writes and ``close`` carry on as rosbags does.
+        appearance) and a Chunk Index for the summary. The open chunk is continued: rosbags'
+        pending one (schema/channel records, messages written one by one) or the rest of the
+        previous batch, which stays here as bytes and arrays (:attr:`_pending`) until the
+        next batch, a message written one by one (:meth:`_sync`) or :meth:`close`.
         """
         st = self.writer.storage
         ids = np.asarray(ids, dtype=np.uint16)
@@ -478,24 +480,21 @@ class BagWriter:
         n = len(t_ns)
         rec_dt = np.dtype(_MCAP_MSG_HEAD + [('data', f'V{width}')])
         size = rec_dt.itemsize
-        rec = np.empty(n, dtype=rec_dt)
-        rec['op'] = 0x05
-        rec['length'] = size - 9
+        head = np.zeros(1, dtype=rec_dt)
+        head['op'], head['length'] = 0x05, size - 9
+        rec = np.repeat(head, n)                # constant fields by one copy of a row
         rec['channel'] = ids
-        rec['sequence'] = 0
         rec['log_time'] = rec['publish_time'] = t_ns
         rec['data'] = np.frombuffer(blob, dtype=f'V{width}')
         recs = memoryview(rec.view(np.uint8).reshape(-1))
-        pend = st.chunk
-        prefix = pend.bio.getvalue()
-        prev = {cid: np.array(v, dtype='<u8').reshape(-1, 2) for cid, v in pend.msgs.items()}
-        t_lo, t_hi = pend.message_start_time, pend.message_end_time
+        parts, prev, t_lo, t_hi = self._open_chunk()
+        used = sum(map(len, parts))
         a = 0
         while a < n:
-            m = min(n - a, max(0, MCAP_CHUNK_BYTES - len(prefix)) // size + 1)
+            m = min(n - a, max(0, MCAP_CHUNK_BYTES - used) // size + 1)
             t_lo = min(t_lo, int(t_ns[a:a + m].min()))
             t_hi = max(t_hi, int(t_ns[a:a + m].max()))
-            offsets = len(prefix) + np.arange(m, dtype=np.uint64) * size
+            offsets = used + np.arange(m, dtype=np.uint64) * size
             ids_c, t_c = ids[a:a + m], t_ns[a:a + m]
             first = np.unique(ids_c, return_index=True)
             order = list(prev) + [int(c) for c in first[0][np.argsort(first[1])]
@@ -508,23 +507,58 @@ class BagWriter:
                 pairs[:, 1] = offsets[sel]
                 st.channel_stats[cid] += len(pairs)
                 index[cid] = np.concatenate([prev[cid], pairs]) if cid in prev else pairs
-            data = prefix + bytes(recs[a * size:(a + m) * size])
+            parts.append(recs[a * size:(a + m) * size])
+            used += m * size
             a += m
-            if a == n and len(data) <= MCAP_CHUNK_BYTES:    # not full: stays pending
-                pend.bio = BytesIO()
-                pend.bio.write(data)
-                pend.msgs = defaultdict(list, {cid: list(map(tuple, v.tolist()))
-                                               for cid, v in index.items()})
-                pend.message_start_time, pend.message_end_time = t_lo, t_hi
+            if a == n and used <= MCAP_CHUNK_BYTES:         # not full: stays open
+                self._pending = ([bytes(b''.join(parts))], index, t_lo, t_hi)
                 break
-            self._mcap_chunk(st, data, t_lo, t_hi, index)
-            prefix, prev = b'', {}
+            self._mcap_chunk(st, b''.join(parts), t_lo, t_hi, index)
+            parts, prev, used = [], {}, 0
             t_lo, t_hi = 2**63 - 1, 0
-            pend.bio, pend.msgs = BytesIO(), defaultdict(list)
-            pend.message_start_time, pend.message_end_time = t_lo, t_hi
         st.message_start_time = min(st.message_start_time, int(t_ns.min()))
         st.message_end_time = max(st.message_end_time, int(t_ns.max()))
         self._count(ids, t_ns)
+
+    def _open_chunk(self):
+        """The open MCAP chunk, taken over: ``(byte parts, {cid: (t, offset) rows}, t0, t1)``.
+
+        Ours (:attr:`_pending`) followed by what rosbags wrote into its pending chunk since
+        (schema and channel records of new topics), or rosbags' pending chunk alone; rosbags'
+        is left empty.
+        """
+        pend = self.writer.storage.chunk
+        extra = pend.bio.getvalue()
+        if self._pending is not None:
+            parts, index, t_lo, t_hi = self._pending
+            self._pending = None
+        else:
+            parts, t_lo, t_hi = [], pend.message_start_time, pend.message_end_time
+            index = {cid: np.array(v, dtype='<u8').reshape(-1, 2)
+                     for cid, v in pend.msgs.items()}
+        if extra:
+            parts = parts + [extra]
+        pend.bio, pend.msgs = BytesIO(), defaultdict(list)
+        pend.message_start_time, pend.message_end_time = 2**63 - 1, 0
+        return parts, index, t_lo, t_hi
+
+    def _sync(self, closing=False):
+        """Hand the open chunk of :meth:`_mcap_fixed` back to rosbags (or close it).
+
+        Before a message is written one by one it becomes rosbags' pending chunk again
+        (bytes, and the index as tuples); at :meth:`close` it is closed here, as rosbags
+        would close it.
+        """
+        if self._pending is None:
+            return
+        st = self.writer.storage
+        parts, index, t_lo, t_hi = self._open_chunk()
+        if closing:
+            self._mcap_chunk(st, b''.join(parts), t_lo, t_hi, index)
+            return
+        st.chunk.bio.write(b''.join(parts))
+        st.chunk.msgs.update({cid: list(map(tuple, v.tolist())) for cid, v in index.items()})
+        st.chunk.message_start_time, st.chunk.message_end_time = t_lo, t_hi
 
     @staticmethod
     def _mcap_chunk(st, data, t_lo, t_hi, index):
@@ -570,10 +604,12 @@ class BagWriter:
     def write(self, name, msgtype, t_ns, msg):
         """Serialise and write one message object."""
         conn = self.topic(name, msgtype)
+        self._sync()
         self.writer.write(conn, int(t_ns), self.store.serialize_cdr(msg, msgtype))
 
     def write_raw(self, name, msgtype, t_ns, data):
         """Write one already serialised message."""
+        self._sync()
         self.writer.write(self.topic(name, msgtype), int(t_ns), data)
 
     def write_batch(self, name, msgtype, t_ns, datas):
@@ -605,6 +641,7 @@ class BagWriter:
             w.min_timestamp = min(w.min_timestamp, int(t_ns.min()))
             w.max_timestamp = max(w.max_timestamp, int(t_ns.max()))
         else:
+            self._sync()
             for t, d in zip(t_ns.tolist(), datas):
                 w.write(conn, t, d)
 
@@ -636,6 +673,7 @@ class BagWriter:
             w.min_timestamp = min(w.min_timestamp, int(t_all.min()))
             w.max_timestamp = max(w.max_timestamp, int(t_all.max()))
         else:
+            self._sync()
             for i in order.tolist():
                 w.write(conns[i], int(t_all[i]), payloads[i])
 
@@ -676,6 +714,7 @@ class BagWriter:
             w.min_timestamp = min(w.min_timestamp, int(t_ns.min()))
             w.max_timestamp = max(w.max_timestamp, int(t_ns.max()))
         else:
+            self._sync()
             mv = memoryview(blob)
             for i, t in enumerate(t_ns.tolist()):
                 for j, c in enumerate(conns):
@@ -684,6 +723,8 @@ class BagWriter:
 
     def close(self):
         """Finish the bag (metadata.yaml)."""
+        if self.storage == 'mcap' and self.writer.storage is not None:
+            self._sync(closing=True)
         self.writer.close()
 
     def __enter__(self):
