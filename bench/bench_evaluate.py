@@ -6,7 +6,8 @@ ICEV example: speed, slope, engine torque and speed topics):
 - ``baseline``: a plain rosbags loop, ``AnyReader.messages()`` + ``deserialize`` of every
   message: the physical limit of a rosbags-based design;
 - ``evaluate``: the offline evaluation, summary only;
-- ``evaluate+outputs``: the same writing the table (CSV + Parquet), the output bag and the plot;
+- ``evaluate+outputs``: the same writing the table (CSV + Parquet), the output bag (MCAP, the
+  default, or ``--out-storage sqlite3``) and the plot;
 - ``evaluate (half bag)``, ``evaluate+outputs (half bag)``: a bag half as long, to show that
   peak memory does not grow with it.
 
@@ -18,6 +19,7 @@ own. Then ``replay`` of UDDS at 1 Hz and 10 Hz through the live node gives the r
 factor (bag duration / wall time, lock-stepped, as fast as possible).
 
     .venv/bin/python bench/bench_evaluate.py [--storage sqlite3|mcap] [--rate 200] [--json]
+        [--out-storage mcap|sqlite3] [--repeats 3] [--before-tree DIR]
 """
 import argparse
 import json
@@ -34,7 +36,7 @@ TREE = os.environ.get('VE_BENCH_TREE', str(REPO))    # --before-tree: another so
 sys.path.insert(0, TREE)
 
 
-def child(mode, bag, out):
+def child(mode, bag, out, out_storage='mcap'):
     """One measurement in this (child) process; prints a JSON line.
 
     Imports happen before the clock starts (they are a fixed cost, not throughput).
@@ -58,8 +60,9 @@ def child(mode, bag, out):
                 n += 1
         extra = {}
     else:
+        kw = {} if TREE != str(REPO) else dict(storage=out_storage)   # older tree: its own
         res = evaluate_bag(bag, pt, progress=False,
-                           out_dir=out if mode == 'evaluate+outputs' else None)
+                           out_dir=out if mode == 'evaluate+outputs' else None, **kw)
         n = res.report['messages_read']
         extra = dict(fuel_l_per_100km=res.summary['fuel_l_per_100km'],
                      intervals=res.report['intervals'])
@@ -87,7 +90,7 @@ def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def run_child(mode, bag, out, tree=None):
+def run_child(mode, bag, out, tree=None, out_storage='mcap'):
     """Run :func:`child` in a fresh interpreter (of ``tree``'s code); returns its result."""
     env = dict(os.environ)
     if tree:
@@ -95,7 +98,8 @@ def run_child(mode, bag, out, tree=None):
     if Path(out).exists():
         import shutil
         shutil.rmtree(out)           # a previous round's outputs (this run's own)
-    r = subprocess.run([sys.executable, __file__, '--child', mode, str(bag), str(out)],
+    r = subprocess.run([sys.executable, __file__, '--child', mode, str(bag), str(out),
+                        out_storage],
                        capture_output=True, text=True, check=True, cwd=tree or REPO, env=env)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -137,7 +141,10 @@ def main(argv=None):
     ap.add_argument('--before-tree', metavar='DIR',
                     help='also run both evaluate modes with the code of another source tree '
                          '(e.g. a checkout of the previous version), in the same rounds')
-    ap.add_argument('--child', nargs=3, metavar=('MODE', 'BAG', 'OUT'), help=argparse.SUPPRESS)
+    ap.add_argument('--out-storage', choices=('mcap', 'sqlite3'), default='mcap',
+                    help='storage of the output bag of evaluate+outputs (default mcap)')
+    ap.add_argument('--child', nargs=4, metavar=('MODE', 'BAG', 'OUT', 'OUT_STORAGE'),
+                    help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         child(*args.child)
@@ -160,7 +167,7 @@ def main(argv=None):
         for _ in range(args.repeats):
             got = {}
             for m, tree in modes:
-                r = run_child(m, info['bag'], Path(tmp) / 'out', tree)
+                r = run_child(m, info['bag'], Path(tmp) / 'out', tree, args.out_storage)
                 label = m if tree is None else f'before: {m}'
                 r['mode'] = label
                 r['load_1min'] = os.getloadavg()[0]
@@ -182,7 +189,7 @@ def main(argv=None):
         half = make_bag(Path(tmp) / 'half', 'udds', 'icev_compact', storage=args.storage,
                         rate_hz=args.rate / 2)
         for m in ('evaluate', 'evaluate+outputs'):
-            r = run_child(m, half['bag'], Path(tmp) / 'out_half')
+            r = run_child(m, half['bag'], Path(tmp) / 'out_half', None, args.out_storage)
             r['mode'] = f'{m} (half bag)'
             results.append(r)
         base = results[0]['msgs_per_s']
@@ -192,14 +199,21 @@ def main(argv=None):
         cpu_ratio = best['evaluate+outputs']['cpu_s'] / best['evaluate']['cpu_s']
         replay = [] if args.no_replay else bench_replay(
             tmp, rates=(1.0,) if args.quick else (1.0, 10.0))
-    doc = dict(machine=machine(), storage=args.storage, bag_messages=n,
+    import statistics
+    medians = {f'median_{k}': statistics.median(r[k] for r in rounds)
+               for k in rounds[0] if k != 'load_1min'}
+    doc = dict(machine=machine(), storage=args.storage, out_storage=args.out_storage, **medians,
+               bag_messages=n,
                make_bag_s=make_s, results=results, replay=replay, quick=args.quick,
                repeats=args.repeats, outputs_over_summary=outputs_over_summary,
                outputs_over_summary_cpu=cpu_ratio, rounds=rounds,
                load_before=load0, load_after=os.getloadavg())
     res_dir = REPO / 'bench' / 'results'
     res_dir.mkdir(parents=True, exist_ok=True)
-    name = f'evaluate{"_quick" if args.quick else ""}{"_mcap" if args.storage == "mcap" else ""}'
+    name = (f'evaluate{"_quick" if args.quick else ""}'
+            f'{"_mcap" if args.storage == "mcap" else ""}'
+            f'{"_out_sqlite3" if args.out_storage == "sqlite3" else ""}'
+            f'{f"_{args.rate:g}hz" if args.rate != 200 and not args.quick else ""}')
     (res_dir / f'{name}.json').write_text(json.dumps(doc, indent=2) + '\n')
     if args.json:
         print(json.dumps(doc, indent=2))
@@ -208,8 +222,9 @@ def main(argv=None):
     print(f'machine: {m["cpu"]}, {m["cores"]} cores, Python {m["python"]}')
     print(f'bag: {n} messages ({args.storage}), make-bag {make_s:.1f} s; load average '
           f'{load0[0]:.1f} before, {doc["load_after"][0]:.1f} after')
-    print(f'evaluate with --out (table, output bag, plot) / summary only: '
+    print(f'evaluate with --out (table, output bag {args.out_storage}, plot) / summary only: '
           f'{outputs_over_summary:.2f}x wall, {cpu_ratio:.2f}x CPU (best of {args.repeats})')
+    print('median of the rounds: ' + ', '.join(f'{k[7:]} {x:.2f}' for k, x in medians.items()))
     for k, r in enumerate(rounds):
         print(f'round {k}: load {r["load_1min"]:.1f}: ' + ', '.join(
             f'{key} {x:.2f}' for key, x in r.items() if key != 'load_1min'))
