@@ -380,6 +380,23 @@ def test_cli_outputs_and_json(tmp_path, bags):
                                                                   rel=1e-9)
     e = outs['energy/electric_power'][1]
     assert len(e) == doc['bag_report']['intervals']
+    # the output bag is MCAP by default (a sqlite3 input); --out-storage sqlite3 keeps SQLite
+    assert [p.suffix for p in bag_io.bag_paths(out / 'outputs_bag')] == ['.mcap']
+    out2 = tmp_path / 'ev2'
+    r = _cli('evaluate', bag, '--config', 'bev_compact', '--out', out2, '--no-table',
+             '--no-plot', '--out-storage', 'sqlite3')
+    assert r.returncode == 0, r.stderr
+    assert [p.suffix for p in bag_io.bag_paths(out2 / 'outputs_bag')] == ['.db3']
+    assert (out2 / 'outputs_bag' / 'metadata.yaml').is_file()
+    same = read_plain(out2 / 'outputs_bag')
+    assert set(same) == set(outs) and 'battery/state' in same
+    for topic, (t, v) in outs.items():
+        np.testing.assert_array_equal(same[topic][0], t)
+        np.testing.assert_array_equal(same[topic][1], v)
+    r = _cli('evaluate', bag, '--config', 'bev_compact', '--out', tmp_path / 'ev3',
+             '--out-storage', 'rosbag1')
+    assert r.returncode == 2 and 'Traceback' not in r.stderr
+    assert 'vehicle-energy evaluate: error: argument --out-storage' in r.stderr
 
 
 def test_corrupt_and_truncated_bags(tmp_path, bags):

@@ -92,31 +92,37 @@ def test_plot_evaluation_draws_every_peak_and_renders_once(tmp_path, monkeypatch
     assert energy[-1, 1] == series['fuel_energy_j'][-1] / 1e6
 
 
-def test_evaluation_decimator_keeps_block_extremes_and_stays_bounded():
+@pytest.mark.parametrize('expected', [None, 120_000])
+def test_evaluation_decimator_keeps_block_extremes_and_stays_bounded(expected):
     """The streaming copy for the plot: bounded, and each block's min/max of every column kept.
 
-    Compared with a stride-only copy (every k-th row), which loses most spikes.
+    Without a size hint the stride grows by re-selecting the kept rows; with one it is fixed
+    from the start (blocks of reshaped chunks). Compared with a stride-only copy (every k-th
+    row), which loses spikes.
     """
     from nodes.bags.evaluate import _Decimator
     n = 120_000
     y, spikes = spiky(n, seed=2)
     cols = dict(t_s=np.arange(n) * 0.005, dt_s=np.full(n, 0.005), wheel_power_w=y,
                 fuel_energy_j=np.arange(n, dtype=float))
-    dec = _Decimator(max_points=3000)
+    dec = _Decimator(expected, blocks=500, max_rows=6000)
     for a in range(0, n, 7001):                      # chunks not aligned with the blocks
         dec.add({k: v[a:a + 7001] for k, v in cols.items()})
     got = dec.series()
-    assert len(got['t_s']) <= 2 * 3000 and dec.stride > 1
+    assert len(got['t_s']) <= 6000 and dec.stride > 1
+    if expected:
+        assert dec.stride == 240
     idx = np.rint(got['t_s'] / 0.005).astype(int)
     assert np.all(np.diff(idx) > 0)
     np.testing.assert_array_equal(got['wheel_power_w'], y[idx])
     assert set(spikes) <= set(idx)                   # every isolated spike survives
     for b in range(0, n, dec.stride):
         block = y[b:b + dec.stride]
+        inside = (idx >= b) & (idx < b + dec.stride)
+        assert idx[inside][0] == b and idx[inside][-1] == min(n, b + dec.stride) - 1
         if np.isfinite(block).any():
-            inside = got['wheel_power_w'][(idx >= b) & (idx < b + dec.stride)]
-            assert np.nanmax(inside) == np.nanmax(block)
-            assert np.nanmin(inside) == np.nanmin(block)
+            assert np.nanmax(got['wheel_power_w'][inside]) == np.nanmax(block)
+            assert np.nanmin(got['wheel_power_w'][inside]) == np.nanmin(block)
     assert got['fuel_energy_j'][0] == 0 and got['fuel_energy_j'][-1] == n - 1
     stride_only = y[::dec.stride * 4]
     assert np.nanmax(stride_only) < np.nanmax(y)     # what the old copy did

@@ -125,43 +125,66 @@ class _Aligner:
 class _Decimator:
     """Bounded copy of a long series for plotting that keeps the peaks of every column.
 
-    Samples are grouped in blocks of ``stride`` consecutive rows (``stride`` starts at 1);
-    of each block only its first and last rows and the rows where a plotted column has its
-    minimum or maximum are kept (M4, as :func:`nodes.common.plots.minmax_columns` does per
-    pixel column), so no extreme is lost. When more than ``2 * max_points`` rows are kept,
-    the stride doubles until at most ``max_points`` remain: the kept rows are reduced the same
-    way (the extremes of a block are among those of its two halves).
+    Samples are grouped in blocks of ``stride`` consecutive rows, ``stride`` chosen from the
+    expected number of rows for about ``blocks`` blocks (several per pixel column of the
+    plot); of each block only its first and last rows and the rows where a plotted column has
+    its minimum or maximum are kept (M4, as :func:`nodes.common.plots.minmax_columns` does
+    per pixel column), so no extreme is lost. When more than ``max_rows`` rows are kept (more
+    samples than expected), the stride doubles until at most half of that remain: the kept
+    rows are reduced the same way (the extremes of a block are among those of its halves).
     """
 
-    def __init__(self, max_points=20000):
-        self.max_points = max_points
-        self.stride = 1
+    def __init__(self, expected_rows=None, blocks=4000, max_rows=120_000):
+        self.max_rows = max_rows
+        self.stride = max(1, int(expected_rows or 0) // blocks)
         self.seen = 0
         self.kept = 0
         self.parts = []          # (sample indices, {column: values}) per chunk
 
+    @staticmethod
+    def _drawn(part):
+        return [v for k, v in part.items() if k not in ('t_s', 'dt_s')]
+
+    def _select_new(self, n, part):
+        """Rows of a new chunk (samples ``seen .. seen + n``) to keep: reshaped blocks."""
+        s = self.stride
+        pad = self.seen % s
+        nb = -(-(pad + n) // s)
+        base = np.arange(nb) * s - pad                  # first row of each block (may be < 0)
+        picks = [np.maximum(base, 0), np.minimum(base + s, n) - 1]
+        grid = np.empty(nb * s)
+        for v in self._drawn(part):
+            grid[:pad] = np.nan
+            grid[pad:pad + n] = v
+            grid[pad + n:] = np.nan
+            g = grid.reshape(nb, s)
+            nan = np.isnan(g)
+            picks.append(base + np.where(nan, np.inf, g).argmin(axis=1))
+            picks.append(base + np.where(nan, -np.inf, g).argmax(axis=1))
+        keep = np.unique(np.concatenate(picks))
+        return keep[(keep >= 0) & (keep < n)]
+
     def _select(self, idx, part):
-        """Rows of one part to keep for blocks of ``stride`` samples."""
+        """Rows of already kept samples ``idx`` to keep for blocks of ``stride`` samples."""
         from nodes.common.plots import run_extremes
         block = idx // self.stride
         starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
         picks = [starts, np.r_[starts[1:], len(idx)] - 1]
-        picks += [run_extremes(starts, v) for k, v in part.items() if k not in ('t_s', 'dt_s')]
+        picks += [run_extremes(starts, v) for v in self._drawn(part)]
         return np.unique(np.concatenate(picks))
 
     def add(self, cols):
         n = len(cols['t_s'])
         if not n:
             return
-        idx = np.arange(self.seen, self.seen + n)
-        self.seen += n
         part = {k: np.asarray(cols[k], dtype=float) for k in PLOT_KEYS if k in cols}
-        keep = self._select(idx, part)
-        self.parts.append((idx[keep], {k: v[keep] for k, v in part.items()}))
+        keep = self._select_new(n, part) if self.stride > 1 else np.arange(n)
+        self.parts.append((self.seen + keep, {k: v[keep] for k, v in part.items()}))
+        self.seen += n
         self.kept += len(keep)
-        if self.kept > 2 * self.max_points:
+        if self.kept > self.max_rows:
             idx, part = self._joined()
-            while len(idx) > self.max_points:
+            while len(idx) > self.max_rows // 2:
                 self.stride *= 2
                 keep = self._select(idx, part)
                 idx, part = idx[keep], {k: v[keep] for k, v in part.items()}
@@ -682,7 +705,9 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
                     raise BagError(f'{ob} exists already: choose a new output directory')
                 sinks.append(BagSink(ob, storage or 'mcap', powertrain))
             if plot:
-                decim = _Decimator()
+                # about one sample per speed message (CAN frames: found as they come)
+                decim = _Decimator(sum(c.msgcount for c, e, _ in used.values()
+                                       if e.signal == 'speed_mps'))
                 sinks.append(decim)
         keeper = _Keeper() if keep_outputs else None
         if keeper is not None:
