@@ -17,8 +17,11 @@ The scalar battery relations (:func:`interp`, :func:`battery_current`,
 :func:`battery_terminal_power`) are the ones of :class:`energy_models.battery.ScalarBattery`.
 """
 import math
-import os
 import warnings
+
+import numpy as np
+
+from . import jit
 
 BATTERY_MODELS = ('circuit', 'efficiency', 'lossless')
 # indices of the float parameter vector of ems_loop
@@ -32,16 +35,7 @@ BATTERY_MODELS = ('circuit', 'efficiency', 'lossless')
  S_DIST) = range(11)
 
 
-_DISABLED = os.environ.get('VEHICLE_ENERGY_NUMBA', '1') == '0'
-
-
-def _helper(f):
-    """Mark ``f`` callable from the compiled kernel (resolved when the kernel compiles)."""
-    _HELPERS.append(f)
-    return f
-
-
-_HELPERS = []
+_helper = jit.jitable      # callable from the compiled kernels (energy_models.jit)
 
 
 @_helper
@@ -91,6 +85,23 @@ def battery_terminal_power(current_a, soc, model, eff, ocv_x, ocv_y, r_x, r_y):
     if model == 1:
         return p_b * eff if p_b >= 0 else p_b / eff
     return p_b
+
+
+@_helper
+def battery_chemical_power(p_l, v0, r, p_max, model, eff):
+    """P_b [W] for terminal power P_l [W] at a fixed battery point, (2.39), (2.40), lossless.
+
+    (V_b0 [V], R_b [Ω], P_max = V_b0²/(4 R_b) [W]) as :meth:`Battery.circuit_point` gives
+    them; only the maximum power transfer is applied (as
+    :meth:`~energy_models.battery.Battery.electrochemical_power`, used to rank candidates).
+    """
+    p = p_max if p_max < p_l else p_l
+    if model == 0:
+        d = v0 * v0 - 4.0 * r * p
+        return v0 * (2.0 * p / (v0 + (math.sqrt(d) if d >= 0.0 else math.nan)))
+    if model == 1:
+        return p / eff if p >= 0 else p * eff
+    return p
 
 
 def ems_loop(pf, pb, pl, ds_lo, ds_hi, dts, vs, forced, on_ok, same, trac, offs, meas_pl,
@@ -261,29 +272,71 @@ def ems_loop(pf, pb, pl, ds_lo, ds_hi, dts, vs, forced, on_ok, same, trac, offs,
     st[S_T_ON], st[S_T_OFF], st[S_STARTS], st[S_DIST] = t_on, t_off, starts, dist
 
 
+jit.jitable(ems_loop)       # callable from ems_one's compiled code
+# per-interval inputs of ems_one (a float vector) and its outputs (res)
+(I_DT, I_V, I_FORCED, I_TRAC, I_OFFS, I_MEAS, I_MEAS_ON) = range(7)
+(O_CHOICE, O_SOC_START, O_SOC, O_ZETA, O_REF, O_START, O_CAP) = range(7)
+
+
+def ems_one(pf, pb, pl, ds, iv, par, flags, ocv_x, ocv_y, r_x, r_y, st, res):
+    """:func:`ems_loop` on one interval: rows of K candidates, the interval's inputs ``iv``.
+
+    ``pf``/``pb``/``pl``/``ds``: the interval's rows of P_f (+inf infeasible), nominal P_b,
+    P_l and nominal ΔSoC; ``iv``: float vector (indices ``I_*``; flags as 0/1); the row
+    minima and the feasibility of the engine-on candidates are taken here. ``st`` is
+    updated in place, ``res`` (indices ``O_*``) receives the seven outputs of the loop.
+    For the online step: one compiled call with few arguments instead of the loop's 28.
+    """
+    n_c = len(pf)
+    on_ok = False
+    for c in range(1, n_c):
+        if pf[c] < math.inf:
+            on_ok = True
+    lo = hi = ds[0]
+    for c in range(1, n_c):
+        lo = ds[c] if ds[c] < lo else lo
+        hi = ds[c] if ds[c] > hi else hi
+    fl = np.zeros(6)
+    fl[0], fl[1], fl[2], fl[3] = 1.2 * lo, 1.2 * hi, iv[I_DT], iv[I_V]
+    fl[4], fl[5] = iv[I_OFFS], iv[I_MEAS]
+    bo = np.zeros(5, dtype=np.bool_)
+    bo[0], bo[1], bo[2], bo[3] = iv[I_FORCED] > 0.5, on_ok, iv[I_TRAC] > 0.5, \
+        iv[I_MEAS_ON] > 0.5
+    choice = np.zeros(1, dtype=np.int64)
+    outs = np.zeros(4)
+    start = np.zeros(1, dtype=np.bool_)
+    cap = np.full(1, math.nan)
+    ems_loop(pf.reshape((1, n_c)), pb.reshape((1, n_c)), pl.reshape((1, n_c)), fl[0:1],
+             fl[1:2], fl[2:3], fl[3:4], bo[0:1], bo[1:2], bo[4:5], bo[2:3], fl[4:5], fl[5:6],
+             bo[3:4], par, flags, ocv_x, ocv_y, r_x, r_y, st, choice, outs[0:1], outs[1:2],
+             outs[2:3], outs[3:4], start, cap)
+    res[O_CHOICE] = choice[0]
+    res[O_SOC_START], res[O_SOC], res[O_ZETA], res[O_REF] = outs[0], outs[1], outs[2], outs[3]
+    res[O_START] = 1.0 if start[0] else 0.0
+    res[O_CAP] = cap[0]
+
+
 _COMPILED = {}
 
 
 def compiled():
     """The Numba-compiled :func:`ems_loop`, or None (no Numba, or VEHICLE_ENERGY_NUMBA=0).
 
-    Compiles on the first call (cached on disk next to this module when writable).
+    Compiles on the first call (cached on disk in the user cache directory of
+    :func:`energy_models.jit.cache_dir` when it is writable).
     """
-    if 'loop' in _COMPILED:
-        return _COMPILED['loop']
-    fn = None
-    if not _DISABLED:
-        try:
-            import numba
-            from numba.extending import register_jitable
-        except ImportError:
-            numba = None
-        if numba is not None:
-            for helper in _HELPERS:
-                register_jitable(helper)
-            fn = numba.njit(cache=True, nogil=True)(ems_loop)
-    _COMPILED['loop'] = fn
-    return fn
+    if 'loop' not in _COMPILED:
+        _COMPILED['loop'] = jit.njit(ems_loop)
+    return _COMPILED['loop']
+
+
+def compiled_one():
+    """The Numba-compiled :func:`ems_one`, or None (no Numba, or the loop not compiled)."""
+    if compiled() is None:
+        return None
+    if 'one' not in _COMPILED:
+        _COMPILED['one'] = jit.njit(ems_one)
+    return _COMPILED['one']
 
 
 def warm_up():
@@ -298,7 +351,6 @@ def warm_up():
     if fn is None or _COMPILED.get('warm'):
         return fn is not None
     _COMPILED['warm'] = True
-    import numpy as np
     z = np.zeros(1)
     b = np.zeros(1, dtype=bool)
     rows = (np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), z, z, np.ones(1), z, b, b,
@@ -314,6 +366,13 @@ def warm_up():
                       'loop', RuntimeWarning, stacklevel=2)
         _COMPILED['loop'] = None
         return False
+    try:
+        compiled_one()(*(np.zeros(2),) * 3, np.ones(2), np.zeros(7), *rows[14:], st,
+                       np.zeros(7))
+    except Exception as exc:    # noqa: BLE001 - the one-interval call then takes the loop
+        warnings.warn(f'Numba could not compile the one-interval EMS ({exc!r}); using the '
+                      'loop', RuntimeWarning, stacklevel=2)
+        _COMPILED['one'] = None
     return True
 
 
