@@ -90,7 +90,8 @@ def stub_powertrain(pt):
     """Replace ``pt.run`` by a near-zero-cost stand-in (benchmark only, not product code).
 
     The stand-in returns the output keys of the real chain (one trial interval, so the node
-    publishes the same topics) with ``wheel_power_w`` = the interval's end stamp, so the
+    publishes the same topics; floats for the online step's one-interval floats, arrays for
+    batches) with ``wheel_power_w`` = the interval's end stamp, so the
     probe can match every output to its sample, and leaves the state unchanged. What is
     left of the node's latency is then everything around the model: executor, callback,
     input cache, messages, publishing, diagnostics.
@@ -99,7 +100,15 @@ def stub_powertrain(pt):
     out, _ = pt.run(single_interval(0.0, 0.0, 0.0, 1.0, 0.0, 0.0), pt.initial_state())
     template = {k: np.asarray(a) for k, a in out.items()}
 
+    scalar = {k: float(a.reshape(-1)[0]) if a.dtype.kind == 'f' else a.reshape(-1)[0].item()
+              for k, a in template.items()}
+
     def run(iv, state):
+        if np.ndim(iv.t_s) == 0:        # the online step: one interval as Python floats
+            res = dict(scalar)
+            res['dt_s'] = iv.dt_s
+            res['wheel_power_w'] = float(iv.t_s)
+            return res, state
         n = len(iv.t_s)
         res = {k: (a if n == 1 else np.broadcast_to(a, (n,)).copy())
                for k, a in template.items()}
@@ -183,58 +192,156 @@ def start_estimator(config, reliable, tag, params=(), executor='single', before_
     raise RuntimeError(f'estimator did not start: {cmd}:\n{"".join(lines[-5:])}')
 
 
+def serve_receiver(n, out_path):
+    """The measuring end: a bare subscription on ``energy/wheel_power`` in its own process.
+
+    No executor: one rclpy wait set holding only this subscription (no parameter services,
+    timers or guard conditions), GC off, messages taken raw (CDR bytes, the value unpacked
+    with ``struct``). For every message it keeps the value, ``time.monotonic_ns()`` right
+    after the take, and the middleware's ``received_timestamp`` / ``source_timestamp``
+    (system clock, ns: when DDS received the output here / when the node published it).
+    Stops after ``n`` messages, or on a ``stop`` line on stdin (the driver is done and has
+    waited for the drain); writes ``out_path`` (npz) and exits.
+    """
+    import gc
+    import select
+    import struct
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+    rclpy.init()
+    node = rclpy.create_node('bench_receiver', start_parameter_services=False)
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    sub = node.create_subscription(Float64, 'energy/wheel_power', lambda m: None, qos,
+                                   raw=True)
+    ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
+    vals = np.full(n, np.nan)
+    mono, rcv, src = (np.zeros(n, dtype=np.int64) for _ in range(3))
+    deadline = time.monotonic() + 60
+    while sub.get_publisher_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    print('ready', flush=True)
+    gc.collect()
+    gc.disable()
+    unpack = struct.Struct('<4xd').unpack_from     # CDR header + float64
+    handle, clock = sub.handle, time.monotonic_ns
+    i = 0
+    while i < n:
+        ws.clear_entities()
+        ws.add_subscription(handle)
+        ws.wait(100_000_000)
+        taken = False
+        while i < n:
+            with handle:
+                r = handle.take_message(Float64, True)
+            if r is None:
+                break
+            mono[i] = clock()
+            data, info = r
+            vals[i] = unpack(data)[0]
+            rcv[i] = info['received_timestamp']
+            src[i] = info['source_timestamp']
+            i += 1
+            taken = True
+        if not taken and select.select([sys.stdin], [], [], 0)[0]:
+            break                               # 'stop' (or the driver is gone)
+    np.savez(out_path, value=vals[:i], mono_ns=mono[:i], received_ns=rcv[:i],
+             source_ns=src[:i])
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def start_receiver(n, out_path):
+    """:func:`serve_receiver` as a subprocess; returns the Popen once it is matched."""
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), '--serve-receiver',
+                             str(n), str(out_path)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    if proc.stdout.readline().strip() != 'ready':
+        proc.kill()
+        raise RuntimeError('receiver did not start')
+    return proc
+
+
+def drive(pub, msgs, rate_hz):
+    """Publish ``msgs`` at ``rate_hz`` from a thread of its own; send stamps (ns).
+
+    The thread does nothing else (no executor in this process: a publisher needs none), GC
+    is frozen and off while it runs, each sample is stamped right before ``publish`` on the
+    monotonic and the system clock (the latter compares with the middleware's stamps in the
+    receiver). Sleeps, never busy-waits (2 cores: a spinning driver would take one from the
+    node). Returns (monotonic ns, system ns, send span [s]).
+    """
+    import gc
+    n = len(msgs)
+    mono, wall = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    span = [math.nan]
+    period_ns = int(1e9 / rate_hz)
+
+    def loop():
+        clock, system, publish = time.monotonic_ns, time.time_ns, pub.publish
+        t0 = clock()
+        for k in range(n):
+            target = t0 + k * period_ns
+            now = clock()
+            if target > now:
+                time.sleep((target - now) / 1e9)
+            mono[k] = clock()
+            wall[k] = system()
+            publish(msgs[k])
+        span[0] = (clock() - t0) / 1e9
+
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        th = threading.Thread(target=loop, name='bench-driver')
+        th.start()
+        th.join()
+    finally:
+        gc.enable()
+        gc.unfreeze()
+    return mono, wall, span[0]
+
+
 def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single',
              before_tree=None):
-    """One powertrain at one rate: latency stats, loss, CPU."""
+    """One powertrain at one rate: latency stats, loss, CPU.
+
+    Three processes: this driver (publisher only), the node under test, the receiver
+    (:func:`serve_receiver`). Latency ("wire") = the receiver's middleware reception stamp
+    of the output - the driver's system-clock stamp before publishing the input: both DDS
+    hops and the node, none of the receiver's own wake-up; "e2e" adds the receiver's
+    wake-up and take (monotonic clock in both processes); "to publish" = the node's
+    middleware publish stamp of the output - the send stamp (the input hop and the node).
+    """
+    import tempfile
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from geometry_msgs.msg import TwistStamped
-    from std_msgs.msg import Float64
     from nodes.ros.msgs import s_to_stamp
 
-    sys.setswitchinterval(1e-4)      # hand the GIL over quickly between probe threads
     n = int(duration_s * rate_hz) + 1
     t, v = speed_profile(n, rate_hz)
     index, n_out = expected_index(_split(config)[1], t, v)
     proc = start_estimator(config, reliable, f'{config}_{int(rate_hz)}', params, executor,
                            before_tree)
+    tmp = tempfile.TemporaryDirectory(prefix='bench_node_latency_')
+    out_path = Path(tmp.name) / 'received.npz'
+    rec = None
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
-    node = rclpy.create_node('bench_probe', context=ctx)
-    recv = np.full(n_out, -1, dtype=np.int64)
-    extra = {'unmatched': 0, 'duplicates': 0}
-
-    def on_power(msg):
-        now = time.perf_counter_ns()
-        i = index.get(msg.data)
-        if i is None:
-            extra['unmatched'] += 1
-        elif recv[i] >= 0:
-            extra['duplicates'] += 1
-        else:
-            recv[i] = now
-
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    node.create_subscription(Float64, 'energy/wheel_power', on_power, qos)
-    pub = node.create_publisher(TwistStamped, 'vehicle/speed', qos)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.05)
-
-    spinner = threading.Thread(target=spin)
-    spinner.start()
+    node = rclpy.create_node('bench_driver', context=ctx, start_parameter_services=False)
     try:
+        # the relay also answers the first sample (the estimator needs two for an interval)
+        rec = start_receiver(n if config == 'relay' else n_out, out_path)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        pub = node.create_publisher(TwistStamped, 'vehicle/speed', qos)
         deadline = time.monotonic() + 30
-        while (pub.get_subscription_count() == 0 or node.count_publishers(
-                'energy/wheel_power') == 0) and time.monotonic() < deadline:
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)
-        sent = np.zeros(n, dtype=np.int64)
         msgs = []
         for k in range(n):
             m = TwistStamped()
@@ -243,46 +350,62 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
             msgs.append(m)
         load0 = os.getloadavg()[0]
         cpu0, wall0 = cpu_seconds(proc.pid), time.monotonic()
-        period_ns = int(1e9 / rate_hz)
-        t0 = time.perf_counter_ns()
-        for k in range(n):
-            target = t0 + k * period_ns
-            now = time.perf_counter_ns()
-            if target > now:                  # sleep, never busy-wait: the receiving
-                time.sleep((target - now) / 1e9)    # thread needs the GIL
-            sent[k] = time.perf_counter_ns()
-            pub.publish(msgs[k])
-        send_span = (time.perf_counter_ns() - t0) / 1e9
-        drain = time.monotonic() + 3.0
-        while (recv < 0).any() and time.monotonic() < drain:
-            time.sleep(0.05)
+        sent, sent_wall, send_span = drive(pub, msgs, rate_hz)
+        try:
+            rec.wait(timeout=3.0)              # drain: it stops by itself when all arrived
+        except subprocess.TimeoutExpired:
+            rec.stdin.write('stop\n')
+            rec.stdin.flush()
+            rec.wait(timeout=10)
         cpu1, wall1 = cpu_seconds(proc.pid), time.monotonic()
         load1 = os.getloadavg()[0]
+        got = np.load(out_path)
+        value, mono, rcv, src = (got[k] for k in ('value', 'mono_ns', 'received_ns',
+                                                  'source_ns'))
     finally:
-        stop.set()
-        spinner.join()
-        ex.shutdown(timeout_sec=1.0)
+        if rec is not None and rec.poll() is None:
+            rec.kill()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+        tmp.cleanup()
         proc.send_signal(2)
         try:
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
-    got = recv >= 0
-    lat_us = (recv[got] - sent[1:][got]) / 1e3
+    k = np.array([index.get(float(x), -1) for x in value], dtype=np.int64)
+    seen = np.zeros(n_out, dtype=bool)
+    first = np.zeros(len(k), dtype=bool)
+    for j, i in enumerate(k):
+        if i >= 0 and not seen[i]:
+            seen[i] = first[j] = True
+    unmatched = int((k < 0).sum())
+    duplicates = int(len(k) - unmatched - first.sum())
+    i = k[first] + 1                                 # output of interval i-1 <- sample i
+    wire_us = (rcv[first] - sent_wall[i]) / 1e3
+    e2e_us = (mono[first] - sent[i]) / 1e3
+    pub_us = (src[first] - sent_wall[i]) / 1e3
     wall = wall1 - wall0
+    ok = len(wire_us) > 0
+
+    def stat(a, f):
+        return float(f(a)) if ok else math.nan
+
     return {
         'config': config, 'rate_hz': rate_hz, 'duration_s': duration_s, 'executor': executor,
         'input_reliability': ('reliable' if reliable else 'best_effort (default)') +
         ''.join(f', {p}' for p in params),
-        'sent': n, 'expected_outputs': n_out, 'received': int(got.sum()),
-        'lost': int(n_out - got.sum()), 'loss_pct': 100.0 * (n_out - got.sum()) / n_out,
-        'unmatched': extra['unmatched'], 'duplicates': extra['duplicates'],
+        'sent': n, 'expected_outputs': n_out, 'received': int(seen.sum()),
+        'lost': int(n_out - seen.sum()), 'loss_pct': 100.0 * (n_out - seen.sum()) / n_out,
+        'unmatched': unmatched, 'duplicates': duplicates,
         'achieved_rate_hz': (n - 1) / send_span if send_span > 0 else math.nan,
-        'latency_median_us': float(np.median(lat_us)) if got.any() else math.nan,
-        'latency_p99_us': float(np.percentile(lat_us, 99)) if got.any() else math.nan,
-        'latency_max_us': float(lat_us.max()) if got.any() else math.nan,
+        'latency_median_us': stat(wire_us, np.median),
+        'latency_p99_us': stat(wire_us, lambda a: np.percentile(a, 99)),
+        'latency_max_us': stat(wire_us, np.max),
+        'e2e_median_us': stat(e2e_us, np.median),
+        'e2e_p99_us': stat(e2e_us, lambda a: np.percentile(a, 99)),
+        'to_publish_median_us': stat(pub_us, np.median),
+        'to_publish_p99_us': stat(pub_us, lambda a: np.percentile(a, 99)),
         'estimator_cpu_pct': 100.0 * (cpu1 - cpu0) / wall if wall > 0 else math.nan,
         'load_average_1min': [load0, load1],         # machine load at start and end of case
     }
@@ -449,6 +572,8 @@ def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ['--serve-stub']:
         return serve_stub(argv[1:])
+    if argv[:1] == ['--serve-receiver']:
+        return serve_receiver(int(argv[1]), argv[2])
     a = p.parse_args(argv)
     if a.serve_relay:
         return serve_relay()
