@@ -20,6 +20,7 @@ everything computed comes from :class:`energy_models.OnlineEstimator` through
 """
 import argparse
 import bisect
+import gc
 import math
 import os
 import sys
@@ -74,6 +75,10 @@ def _odometry_x(msg):
     return msg.twist.twist.linear.x
 
 
+def _sample_value(sample):
+    return sample.value
+
+
 SPEED_OF = {'float64': _data, 'twist': _twist_x, 'odometry': _odometry_x}
 
 
@@ -125,7 +130,12 @@ class EstimatorNode(Node):
                                     n['node.qos.output_depth'])
         qopt = QoSOverridingOptions.with_default_policies()
         speed_type = SPEED_TYPES[n['node.speed_type']]
-        self._speed_of = SPEED_OF[n['node.speed_type']]
+        # speed messages taken as serialised bytes and read at their CDR offsets when that
+        # reads back exactly what the serialiser writes (checked now); else message objects
+        self._read_speed = (ros_msgs.speed_reader(n['node.speed_type'])
+                            if n['node.raw_speed'] else None)
+        raw = self._read_speed is not None
+        self._speed_of = _sample_value if raw else SPEED_OF[n['node.speed_type']]
         # No rclpy default QoS-event handlers on the inputs (two waitables per subscription
         # that the executor walks on every message): incompatible publishers are found from
         # the graph once per diagnostics period instead (nodes.ros.compat), logged and
@@ -135,11 +145,12 @@ class EstimatorNode(Node):
             self._speed_sub = self.create_subscription(
                 speed_type, 'vehicle/speed', self._on_speed, qin, qos_overriding_options=qopt,
                 event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_speed_lost,
-                                                           use_default_callbacks=False))
+                                                           use_default_callbacks=False),
+                raw=raw)
         except UnsupportedEventTypeError:
             self._speed_sub = self.create_subscription(
                 speed_type, 'vehicle/speed', self._on_speed, qin, qos_overriding_options=qopt,
-                event_callbacks=quiet)
+                event_callbacks=quiet, raw=raw)
         self._use_stamp = core.uses_header_stamps
         self._max_batch = n['node.max_batch']
         self._totals_every = n['node.totals_every_n']
@@ -208,6 +219,9 @@ class EstimatorNode(Node):
         when they are handled.
         """
         try:
+            read = self._read_speed
+            if read is not None:                 # serialised bytes (node.raw_speed)
+                msg = read(msg)
             now = self.now_s()
             t = self._stamp_of(msg)
             if t is None or self._max_batch <= 1:
@@ -219,6 +233,8 @@ class EstimatorNode(Node):
                 if taken is None:
                     break
                 m, info = taken
+                if read is not None:
+                    m = read(m)
                 tm = self._stamp_of(m)
                 if tm is None:           # unstamped: handled alone after the batch
                     tail = m
@@ -541,6 +557,21 @@ def spin(executor, context=None, until=None):
             executor.spin_once(timeout_sec=0.2)
 
 
+def freeze_startup_heap():
+    """Collect once, then exempt every object alive now from garbage collection (gc.freeze).
+
+    After start-up the process holds some 120 000 GC-tracked objects (numpy, rclpy, message
+    types, the models) that live as long as the node. A full (oldest-generation) collection
+    walks all of them: 0.1-0.2 s on the 2-core test machine, i.e. 10-20 samples at 100 Hz
+    delayed at once whenever it happens. Frozen, they are never walked again; the young
+    generations (per-sample objects) are still collected as usual. Returns the number of
+    objects frozen.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
 def config_params(config=None, overrides=()):
     """Flat parameter dict of a config file/bundled name plus ``key=value`` overrides."""
     from nodes.common.config import config_path, parse_override, read_parameters
@@ -570,6 +601,7 @@ def main(args=None):
         executor = make_executor(opts.executor)
         node = build_node(params=config_params(opts.config, opts.set))
         executor.add_node(node)
+        freeze_startup_heap()
         spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -77,6 +77,10 @@ NODE_PARAMETERS = (
           'when stamped speed messages queue up (the node fell behind), all waiting ones are '
           'taken at once and integrated vectorised in batches of at most this many samples '
           '(outputs published after each batch); 1 = one sample per callback, no batching'),
+    Param('node.raw_speed', BOOL, True,
+          description='take vehicle/speed as serialised bytes and read its stamp and '
+          'linear.x at their CDR offsets (checked against the serialiser at start-up; '
+          'message objects when that check fails); false = always message objects'),
     Param('node.totals_every_n', INT, 1, '-', 1, 100000,
           'publish the cumulative energies and battery/state on every N-th integrated '
           'interval only (powers, ζ and fatigue on every one); 1 = every interval'),

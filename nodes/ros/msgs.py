@@ -90,6 +90,119 @@ def speed_of(msg):
     return float(twist.linear.x)
 
 
+class SpeedSample:
+    """A speed message read from its serialised bytes: ``header.stamp`` (or no header), value.
+
+    Stands in for the message object where the estimator uses one (``header.stamp`` of
+    TwistStamped/Odometry, absent for Float64), so :func:`header_stamp_s` works on it.
+    """
+
+    __slots__ = ('header', 'value')
+
+    def __init__(self, header, value):
+        self.header = header
+        self.value = value
+
+
+class _Header:
+    __slots__ = ('stamp',)
+
+    def __init__(self, stamp):
+        self.stamp = stamp
+
+
+_U32 = struct.Struct('<I')
+_STAMP = struct.Struct('<iI')
+_F64 = struct.Struct('<d')
+_ODOM_POSE_BYTES = 8 * (3 + 4 + 36)     # PoseWithCovariance: position, orientation, covariance
+
+
+def _align(pos, n):
+    """``pos`` (from the start of the CDR payload) rounded up to a multiple of ``n``."""
+    return (pos + n - 1) & -n
+
+
+def _after_string(data, pos):
+    """Payload offset after the CDR string at ``pos`` (uint32 length with NUL, bytes)."""
+    pos = _align(pos, 4)
+    return pos + 4 + _U32.unpack_from(data, 4 + pos)[0]
+
+
+def _read_float64(data):
+    return SpeedSample(None, _F64.unpack_from(data, 4)[0])
+
+
+def _read_twist_stamped(data):
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    pos = _align(_after_string(data, 8), 8)                      # twist.linear.x
+    return SpeedSample(_Header(Time(sec=sec, nanosec=nsec)), _F64.unpack_from(data, 4 + pos)[0])
+
+
+def _read_odometry(data):
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    pos = _after_string(data, _after_string(data, 8))            # frame_id, child_frame_id
+    pos = _align(pos, 8) + _ODOM_POSE_BYTES                      # twist.twist.linear.x
+    return SpeedSample(_Header(Time(sec=sec, nanosec=nsec)), _F64.unpack_from(data, 4 + pos)[0])
+
+
+_READERS = {'float64': _read_float64, 'twist': _read_twist_stamped, 'odometry': _read_odometry}
+
+
+def _speed_examples(kind):
+    """Messages of ``kind`` with every field set and frame ids of every alignment."""
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Float64
+    out = []
+    for i, frame in enumerate(['', 'a', 'ab', 'abc', 'base_link', 'odom_frame_01']):
+        x = (-1.5, 0.0, 13.25, 1e300, -2.5e-310, math.inf)[i]
+        if kind == 'float64':
+            out.append((Float64(data=x), None, x))
+            continue
+        m = TwistStamped() if kind == 'twist' else Odometry()
+        m.header.stamp = Time(sec=1_700_000_000 + i, nanosec=999_999_999 - i)
+        m.header.frame_id = frame
+        twist = m.twist if kind == 'twist' else m.twist.twist
+        twist.linear.x, twist.linear.y, twist.angular.z = x, 7.0, -3.0
+        if kind == 'odometry':
+            m.child_frame_id = frame[::-1] + 'xyz'[:i % 3]
+            m.pose.pose.position.x = 11.0
+            m.pose.pose.orientation.w = 1.0
+            m.pose.covariance = [float(k) for k in range(36)]
+            m.twist.covariance = [-float(k) for k in range(36)]
+        out.append((m, (m.header.stamp.sec, m.header.stamp.nanosec), x))
+    return out
+
+
+def speed_reader(kind):
+    """Function serialised speed message (bytes) -> :class:`SpeedSample`, or None.
+
+    ``kind``: ``float64``, ``twist`` (TwistStamped) or ``odometry``. A subscription taking
+    the serialised bytes (``raw=True``) and reading the stamp and ``linear.x`` at their CDR
+    offsets with :mod:`struct` skips building the whole Python message (for TwistStamped 7
+    objects, for Odometry 13 and two 36-float arrays): most of the cost of taking a message
+    in rclpy. The reader is only returned when it reads back exactly what the middleware's
+    serialiser wrote for messages with every field set and frame ids of every length modulo
+    the alignment (``rclpy.serialization.serialize_message``); None means: take message
+    objects.
+    """
+    from rclpy.serialization import serialize_message
+    read = _READERS[kind]
+    try:
+        for msg, stamp, x in _speed_examples(kind):
+            data = serialize_message(msg)
+            if data[:2] != b'\x00\x01':                # little-endian plain CDR only
+                return None
+            got = read(data)
+            got_stamp = None if got.header is None else (got.header.stamp.sec,
+                                                         got.header.stamp.nanosec)
+            if got_stamp != stamp or _F64.pack(got.value) != _F64.pack(x):
+                return None
+    except Exception:  # noqa: BLE001 - no type support / serialiser: use messages
+        return None
+    return read
+
+
 def pitch_of_quaternion(x, y, z, w):
     """Pitch [rad] of a quaternion (Z-Y-X Tait-Bryan angles, REP-103 body frame)."""
     s = 2.0 * (w * y - z * x)
