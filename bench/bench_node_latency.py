@@ -32,6 +32,10 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, os.environ.get('VE_BENCH_TREE', str(REPO)))   # --before-tree runs
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# every process of the run (driver, node or relay, receiver) with rclpy's default message
+# construction: ROS_PYTHON_CHECK_FIELDS (set in the test environment) adds per-field type
+# checks to every message object the node or the relay builds or takes
+CHECK_FIELDS = os.environ.pop('ROS_PYTHON_CHECK_FIELDS', None)
 os.environ.setdefault('ROS_DOMAIN_ID', str(90 + os.getpid() % 10))
 DEFAULT_OUT = HERE / 'results' / 'node_latency.json'
 CLK_TCK = os.sysconf('SC_CLK_TCK')
@@ -591,6 +595,8 @@ def main(argv=None):
     callback = [callback_cost(c) for c in configs if c != 'relay' and not c.startswith(BEFORE)]
     report = {'benchmark': 'node_latency', 'machine': machine(),
               'command': ' '.join(sys.argv), 'load_procs': a.load_procs,
+              'ros_python_check_fields': 'unset (rclpy default; was '
+              f'{CHECK_FIELDS!r} in the calling environment)',
               'load_average': os.getloadavg(), 'results': rows, 'callback': callback}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
