@@ -444,8 +444,11 @@ def callback_cost(config, n=2000):
             m.header.stamp = s_to_stamp(t[k])
             m.twist.linear.x = float(v[k])
             msgs.append(m)
+        from rclpy.serialization import serialize_message
+        read = node._read_speed            # the subscription takes bytes (node.raw_speed)
+        given = [serialize_message(m) for m in msgs] if read is not None else msgs
         cost = np.empty(n)
-        for k, m in enumerate(msgs):
+        for k, m in enumerate(given):
             t0 = time.perf_counter_ns()
             node._on_speed(m)
             cost[k] = (time.perf_counter_ns() - t0) / 1e3
@@ -455,7 +458,8 @@ def callback_cost(config, n=2000):
         for size in (10, 50):          # a backlog taken at once (adaptive batching)
             per = []
             for i in range(0, n - size + 1, size):
-                batch = msgs[i:i + size]
+                batch = ([read(b) for b in given[i:i + size]] if read is not None
+                         else msgs[i:i + size])
                 stamps = [t[k] + 1000.0 * size for k in range(i, i + size)]   # new segment
                 t0 = time.perf_counter_ns()
                 node._speed_many(batch, stamps, None, node.now_s())
