@@ -9,7 +9,8 @@ everything computed comes from :class:`energy_models.OnlineEstimator` through
   node with the parameter's name and range, exit code 2); runtime ones checked in an
   on-set-parameters callback;
 - inputs: ``vehicle/speed`` (Float64 | TwistStamped | Odometry), ``vehicle/slope`` (Float64 |
-  Imu), optional ``powertrain/*`` and ``cyclist/*`` Float64 measurements;
+  Imu), optional ``powertrain/*`` and ``cyclist/*`` Float64 measurements; speed taken as
+  serialised bytes read at their CDR offsets (``node.raw_speed``, checked at start-up);
 - outputs: ``energy/*`` Float64, ``battery/state`` BatteryState, ``energy/equivalence_factor``
   and ``cyclist/fatigue`` when the powertrain has them, ``/diagnostics``;
 - ``~/reset`` (std_srvs/Trigger) clears the totals; the state file is written periodically,
