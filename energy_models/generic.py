@@ -129,6 +129,17 @@ PARAMETERS = (
     Param('motor.machines_turning', INT, 0, '-', 1, 4,
           'generic motor: machines whose no-load loss is paid (they turn with the wheels, '
           'no disconnect); 0 = one', allow_zero=True),
+    Param('motor.machine_type', STR, 'pm', choices=('pm', 'induction', 'eesm'),
+          description='generic motor: primary machine type: pm (permanent magnet, incl. '
+                      'PM-assisted reluctance), induction (asynchronous), eesm (externally '
+                      'excited synchronous); sets the loss split (M2)'),
+    Param('motor.secondary_machine_type', STR, 'same',
+          choices=('same', 'pm', 'induction', 'eesm'),
+          description='generic motor: type of the other machines of a multi-machine drive '
+                      '(same = motor.machine_type)'),
+    Param('motor.inverter', STR, 'igbt', choices=('igbt', 'sic'),
+          description='generic motor: inverter semiconductors, silicon IGBT or SiC MOSFET '
+                      '(lower switching and conduction loss, (M2))'),
     Param('battery.chemistry', STR, 'none', choices=('none', 'nmc', 'nca', 'lfp', 'lmo'),
           description='generic battery: cell chemistry; not none = derive OCV table, '
                       'resistance and voltage limits from it'),
@@ -514,6 +525,17 @@ class MotorConstants:
     runs; field_weakening_ratio: ω_max / ω_base when the base speed is not given;
     launch_adhesion: peak wheel force / (m g) when neither peak torque nor base speed is
     given (:func:`motor_base_speed`).
+
+    Machine types and inverters (M2), relative to a permanent-magnet machine on an IGBT
+    inverter (factors 1): mechanical_share: share of the speed-dependent no-load loss that
+    is bearings, seals, windage and gear mesh (what an unexcited machine still drags);
+    induction_magnetising_share: the constant loss of the magnetising current (stator
+    copper) while an induction machine is excited, / P_nl; induction_copper_factor: copper
+    loss of an induction machine / PM's at the same torque (rotor cage copper, and the
+    stator carries the magnetising current too); eesm_excitation_share,
+    eesm_copper_factor: the rotor field winding's loss, constant part / P_nl and the rise
+    with torque; inverter_loss_share: share of the constant and copper terms that is the
+    inverter's (switching, conduction); sic_inverter_factor: SiC MOSFET / IGBT inverter loss.
     """
 
     copper_fraction: float = 0.1709
@@ -523,23 +545,63 @@ class MotorConstants:
     constant_share: float = 0.1226
     field_weakening_ratio: float = 3.0
     launch_adhesion: float = 0.5
+    mechanical_share: float = 0.3
+    induction_magnetising_share: float = 0.5
+    induction_copper_factor: float = 1.5
+    eesm_excitation_share: float = 0.3
+    eesm_copper_factor: float = 1.2
+    inverter_loss_share: float = 0.4
+    sic_inverter_factor: float = 0.6
 
 
 MOTOR_CONSTANTS = MotorConstants()
 
 
-def _motor_shape(rated_power_w, peak_torque_nm, base_speed_radps, machines, c, turning=1):
-    """Unscaled loss coefficients (k0, k1, k2, k4) of :func:`generic_motor`."""
-    p_one = rated_power_w / max(1, int(machines))
-    p_nl = (max(1, int(turning)) * c.no_load_fraction * 100e3
-            * (p_one / 100e3) ** c.no_load_power_exponent)
-    wb = base_speed_radps
-    k0 = c.constant_share * p_nl
+def _machine_losses(p_one, t_one, wb, kind, inverter, c):
+    """Loss terms of one machine of power p_one, peak torque t_one, base speed wb (M2).
+
+    Returns (k0, k1, k2, k4, d1, d2): energised constant, iron/friction (ω, ω²) and copper
+    terms, and the drag (ω, ω²) when it turns unexcited with its inverter off.
+    """
+    p_nl = c.no_load_fraction * 100e3 * (p_one / 100e3) ** c.no_load_power_exponent
+    inv = 1.0 - c.inverter_loss_share * (1.0 - (c.sic_inverter_factor if inverter == 'sic'
+                                                 else 1.0))
+    k0 = c.constant_share * p_nl * inv
     rest = (1.0 - c.constant_share) * p_nl
     k1 = c.hysteresis_share * rest / wb
     k2 = (1.0 - c.hysteresis_share) * rest / wb ** 2
-    k4 = c.copper_fraction * rated_power_w / peak_torque_nm ** 2
-    return k0, k1, k2, k4
+    k4 = c.copper_fraction * p_one / t_one ** 2 * inv
+    if kind == 'pm':                  # the magnets still induce the iron loss unexcited
+        return k0, k1, k2, k4, k1, k2
+    if kind == 'induction':
+        k0 += c.induction_magnetising_share * p_nl
+        k4 *= c.induction_copper_factor
+    else:                             # eesm: rotor field winding
+        k0 += c.eesm_excitation_share * p_nl
+        k4 *= c.eesm_copper_factor
+    return k0, k1, k2, k4, c.mechanical_share * k1, c.mechanical_share * k2
+
+
+def _motor_shape(rated_power_w, peak_torque_nm, base_speed_radps, machines, c, turning=1,
+                 machine_type='pm', secondary_type='same', inverter='igbt'):
+    """Loss coefficients of :func:`generic_motor`: ((k0, k1, k2, k4), partial or None).
+
+    All machines energised, torque split to minimise the copper loss (k4 = 1/Σ 1/k4_i);
+    partial: machine 1 alone (torque T/n), the other turning ones dragging unexcited.
+    """
+    n = max(1, int(machines))
+    second = machine_type if secondary_type in ('same', '') else secondary_type
+    each = [_machine_losses(rated_power_w / n, peak_torque_nm / n, base_speed_radps,
+                            machine_type if i == 0 else second, inverter, c) for i in range(n)]
+    full = (sum(m[0] for m in each), sum(m[1] for m in each), sum(m[2] for m in each),
+            1.0 / sum(1.0 / m[3] for m in each))
+    if n == 1:
+        return full, None
+    drag = each[1:max(1, int(turning))]
+    first = each[0]
+    partial = (first[0], first[1] + sum(m[4] for m in drag), first[2] + sum(m[5] for m in drag),
+               first[3])
+    return full, partial
 
 
 def motor_efficiency_grid(k, peak_torque_nm, base_speed_radps, max_speed_radps, n=61):
@@ -578,7 +640,8 @@ def motor_base_speed(rated_power_w, max_speed_radps=0.0, mass_kg=0.0, wheel_radi
 
 def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
                   peak_efficiency=0.0, max_speed_radps=0.0, machines=1, constants=None,
-                  machines_turning=0):
+                  machines_turning=0, machine_type='pm', secondary_type='same',
+                  inverter='igbt'):
     """Machine + inverter (2.36)/(2.37) from rated power, peak torque or base speed, ω_max.
 
     Two of (rated power P_r, peak torque k_m7, base speed ω_b) give the third (P_r = k_m7
@@ -624,7 +687,8 @@ def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
     elif not p > 0:
         p = t * wb
     w_max = max_speed_radps if max_speed_radps > wb else 3.0 * wb
-    k0, k1, k2, k4 = _motor_shape(p, t, wb, machines, c, machines_turning or 1)
+    (k0, k1, k2, k4), partial = _motor_shape(p, t, wb, machines, c, machines_turning or 1,
+                                             machine_type, secondary_type, inverter)
     if peak_efficiency:
         # the copper term sets the peak (where it equals the no-load loss): solve for it
         lo, hi = 1e-4 * p / t ** 2, 2.0 * p / t ** 2
@@ -637,10 +701,18 @@ def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
         for _ in range(50):                   # η_max falls monotonically with k_m4
             mid = math.sqrt(lo * hi)
             lo, hi = (mid, hi) if peak(mid) > peak_efficiency else (lo, mid)
-        k4 = math.sqrt(lo * hi)
-    return {'motor.k_m0': k0, 'motor.k_m1': k1, 'motor.k_m2': k2, 'motor.k_m3': 1.0,
-            'motor.k_m4': k4, 'motor.k_m5': 0.0, 'motor.k_m6': 0.0, 'motor.k_m7': t,
-            'motor.base_speed_radps': wb}
+        scale = math.sqrt(lo * hi) / k4
+        k4 *= scale
+        if partial:
+            partial = partial[:3] + (partial[3] * scale,)
+    out = {'motor.k_m0': k0, 'motor.k_m1': k1, 'motor.k_m2': k2, 'motor.k_m3': 1.0,
+           'motor.k_m4': k4, 'motor.k_m5': 0.0, 'motor.k_m6': 0.0, 'motor.k_m7': t,
+           'motor.base_speed_radps': wb, 'motor.partial_k': [], 'motor.partial_torque_fraction':
+           1.0}
+    if partial:
+        out['motor.partial_k'] = [partial[0], partial[1], partial[2], 1.0, partial[3], 0.0, 0.0]
+        out['motor.partial_torque_fraction'] = 1.0 / max(1, int(machines))
+    return out
 
 
 # ------------------------------------------------------------------ battery
@@ -787,7 +859,10 @@ def derived_values(values):
                                   get('vehicle.wheel_radius_m'), get('motor.gear_ratio'))
         out.update(generic_motor(p, t, wb, get('motor.peak_efficiency'), w_max,
                                  get('motor.machines'),
-                                 machines_turning=get('motor.machines_turning')))
+                                 machines_turning=get('motor.machines_turning'),
+                                 machine_type=get('motor.machine_type'),
+                                 secondary_type=get('motor.secondary_machine_type'),
+                                 inverter=get('motor.inverter')))
     chem = get('battery.chemistry')
     if chem != 'none':
         q = get('battery.capacity_ah') if 'battery.capacity_ah' in values and \

@@ -10,7 +10,7 @@ import numpy as np
 
 from .drivetrain import machine_torque
 from .elementwise import as_values, ops
-from .params import ConfigError, FLOAT, Param, REQUIRED
+from .params import ConfigError, FLOAT, FLOAT_LIST, Param, REQUIRED
 
 _EM = ('bev', 'hev_parallel', 'hev_series', 'ebike')
 
@@ -29,6 +29,12 @@ PARAMETERS = (
           'quadratic model (2.36): k_m5 ω T²'),
     Param('motor.k_m6', FLOAT, 0.0, 'W*s^2/(rad^2*(N*m)^2)', -1e-3, 1e-3,
           'quadratic model (2.36): k_m6 ω² T²'),
+    Param('motor.partial_k', FLOAT_LIST, [], '-', -1e4, 2e4,
+          'coefficients k_m0..k_m6 (units of (2.36)) of a multi-machine drive with only its '
+          'primary machine energised (the others unexcited, coasting); empty = one mode '
+          '(2.36b)', min_len=0, max_len=7),
+    Param('motor.partial_torque_fraction', FLOAT, 1.0, '-', 0.01, 1.0,
+          'share of T_m,max(ω) the primary machine delivers alone (partial mode of (2.36b))'),
     Param('motor.k_m7', FLOAT, REQUIRED, 'N*m', 1.0, 10000.0,
           'peak torque k_m7 of (2.37), available from standstill to the base speed',
           required_for=_EM, fallback=10000.0),
@@ -58,18 +64,43 @@ class QuadraticMotor:
     peak_torque_nm: float      # k_m7
     base_speed_radps: float
     max_speed_radps: float
+    partial_k: tuple = ()      # (k_m0, ..., k_m6) with the primary machine alone, or ()
+    partial_torque_fraction: float = 1.0
 
     @classmethod
     def from_config(cls, cfg):
         """Build from a validated config."""
         s = cfg.section('motor')
+        part = tuple(s.get('partial_k') or ())
+        if part and len(part) != 7:
+            raise ConfigError(f'motor.partial_k has {len(part)} values: give 7 (k_m0..k_m6) '
+                              'or none')
         return cls(tuple(s[f'k_m{i}'] for i in range(7)), s['k_m7'], s['base_speed_radps'],
-                   s['max_speed_radps'])
+                   s['max_speed_radps'], part, s.get('partial_torque_fraction', 1.0))
 
     def electric_power(self, torque_nm, omega_radps):
-        """P_m [W] of (2.36): (k4 + k5 ω + k6 ω²) T² + k3 ω T + k2 ω² + k1 ω + k0."""
-        k0, k1, k2, k3, k4, k5, k6 = self.k
-        w, t = omega_radps, torque_nm
+        """P_m [W] of (2.36): (k4 + k5 ω + k6 ω²) T² + k3 ω T + k2 ω² + k1 ω + k0.
+
+        With ``partial_k`` (a drive of several machines), the cheaper of two modes where the
+        primary machine can deliver |T| ≤ f_p T_m,max(ω) alone (f_p =
+        ``partial_torque_fraction``), else all machines::
+
+            P_m = min(P_m(k; T, ω), P_m(k_partial; T, ω))                       (2.36b)
+
+        (a drive controller energises the secondary machines only where that lowers the
+        loss; the same minimum holds for braking, where the smaller P_m recovers more).
+        """
+        p = self._power(self.k, torque_nm, omega_radps)
+        if not self.partial_k:
+            return p
+        xp = ops(torque_nm, omega_radps)
+        alone = abs(torque_nm) <= self.partial_torque_fraction * self.max_torque(omega_radps)
+        return xp.where(alone, xp.minimum(p, self._power(self.partial_k, torque_nm,
+                                                         omega_radps)), p)
+
+    @staticmethod
+    def _power(k, t, w):
+        k0, k1, k2, k3, k4, k5, k6 = k
         # Horner in T: the per-speed coefficients first, three operations on the torque rows
         return ((k4 + k5 * w + k6 * w * w) * t + k3 * w) * t + ((k2 * w + k1) * w + k0)
 

@@ -32,6 +32,7 @@ Usage: ``.venv/bin/python bench/validate_bev.py [--tune] [--limit N]``
 import argparse
 import dataclasses
 import math
+import re
 import sys
 
 import numpy as np
@@ -46,6 +47,7 @@ from nodes.validation import testlist
 from nodes.validation.testlist import number
 
 DATA = share_dir() / 'config' / 'validation' / 'epa_2022_bev.csv'
+MACHINES = share_dir() / 'config' / 'validation' / 'bev_machine_types.csv'
 HP_W = 745.699872
 MPH_MPS = 0.44704
 RPM = 2 * math.pi / 60
@@ -73,6 +75,39 @@ class BevConstants:
     charge_power_w: float = 7200.0
     regen_min_speed_mps: float = 1.4
     nominal_voltage_v: float = 400.0
+    two_speed_efficiency: float = 0.97      # gears = 2: shift clutches and a second mesh
+
+
+_MACHINE_TABLE = []
+
+
+def machine_table(path=MACHINES):
+    """Rows of the machine-type table (``config/validation/bev_machine_types.csv``)."""
+    if path != MACHINES:
+        return testlist.load_rows(path)
+    if not _MACHINE_TABLE:
+        _MACHINE_TABLE.extend(testlist.load_rows(path))
+    return _MACHINE_TABLE
+
+
+def machine_spec(row, table=None):
+    """The machine-type table's entry for ``row``, or {} (unknown: the generic default).
+
+    First entry whose make (empty = any) equals the row's, whose ``model_pattern`` (a
+    regular expression) is found in the model name, and whose ``drive`` (empty = any; A
+    stands for every all-wheel drive code) fits, all case-insensitive.
+    """
+    make, model = row['make'].upper(), row['model'].lower()
+    awd = machines(row) > 1
+    for e in machine_table() if table is None else table:
+        if e['make'] and e['make'].upper() != make:
+            continue
+        if not re.search(e['model_pattern'], model):
+            continue
+        if e['drive'] and (e['drive'] == 'A') != awd:
+            continue
+        return e
+    return {}
 
 
 def load_rows(path=DATA):
@@ -134,13 +169,16 @@ def vehicle_values(row, bc=BevConstants()):
     r_w = bc.wheel_radius_m
     ratio = gear_ratio(row, r_w)
     w_max = ratio * TOP_SPEED_MPH * MPH_MPS / r_w
+    spec = machine_spec(row)
+    n = machines(row)
+    eta = bc.two_speed_efficiency if number(row, 'gears') >= 2 else bc.drivetrain_efficiency
     return {
         'vehicle.name': f"{row['make']} {row['model']}",
         'vehicle.powertrain': 'bev',
         'vehicle.mass_kg': mass,
         'vehicle.rotating_mass_kg': bc.rotating_fraction * mass,
         'vehicle.wheel_radius_m': r_w,
-        'vehicle.drivetrain_efficiency': bc.drivetrain_efficiency,
+        'vehicle.drivetrain_efficiency': eta,
         'road_load.model': 'epa',
         'road_load.epa_a_lbf': number(row, 'target_a_lbf'),
         'road_load.epa_b_lbf_per_mph': number(row, 'target_b_lbf_per_mph'),
@@ -149,8 +187,11 @@ def vehicle_values(row, bc=BevConstants()):
         'motor.rated_power_w': rated_power_w(row, mass)[0],
         'motor.max_speed_radps': w_max,
         'motor.gear_ratio': ratio,
-        'motor.machines': machines(row),
-        'motor.machines_turning': machines(row),
+        'motor.machines': n,
+        'motor.machines_turning': 1 if spec.get('secondary_disconnect') == 'Y' else n,
+        'motor.machine_type': spec.get('machine_type') or 'pm',
+        'motor.secondary_machine_type': spec.get('secondary_machine_type') or 'same',
+        'motor.inverter': spec.get('inverter') or 'igbt',
         'motor.regen_min_speed_mps': bc.regen_min_speed_mps,
         'electrical.aux_power_w': bc.aux_power_w,
         'battery.model': 'circuit',
@@ -235,6 +276,13 @@ TUNED = {  # name -> (object, lo, hi)
     'constant_share': ('motor', 0.0, 0.8),
     'charger_efficiency': ('vehicle', 0.85, 0.96),
     'rotating_fraction': ('vehicle', 0.0, 0.05),
+    'mechanical_share': ('motor', 0.1, 0.6),
+    'induction_magnetising_share': ('motor', 0.0, 3.0),
+    'induction_copper_factor': ('motor', 1.0, 2.5),
+    'eesm_excitation_share': ('motor', 0.0, 2.0),
+    'eesm_copper_factor': ('motor', 1.0, 2.0),
+    'sic_inverter_factor': ('motor', 0.2, 1.0),
+    'two_speed_efficiency': ('vehicle', 0.85, 0.97),
 }
 
 
