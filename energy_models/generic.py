@@ -137,6 +137,10 @@ PARAMETERS = (
           choices=('same', 'pm', 'induction', 'eesm'),
           description='generic motor: type of the other machines of a multi-machine drive '
                       '(same = motor.machine_type)'),
+    Param('motor.primary_share', FLOAT, 0.0, '-', 0.1, 0.95,
+          'generic motor: share of the rated power and peak torque of the primary machine '
+          'of a multi-machine drive (the one that drives alone at light load); 0 = an equal '
+          'split', allow_zero=True),
     Param('motor.inverter', STR, 'igbt', choices=('igbt', 'sic'),
           description='generic motor: inverter semiconductors, silicon IGBT or SiC MOSFET '
                       '(lower switching and conduction loss, (M2))'),
@@ -538,20 +542,20 @@ class MotorConstants:
     inverter's (switching, conduction); sic_inverter_factor: SiC MOSFET / IGBT inverter loss.
     """
 
-    copper_fraction: float = 0.1709
-    no_load_fraction: float = 0.004498
-    no_load_power_exponent: float = 0.4759
-    hysteresis_share: float = 0.6327
-    constant_share: float = 0.1226
+    copper_fraction: float = 0.1405
+    no_load_fraction: float = 0.004551
+    no_load_power_exponent: float = 0.4795
+    hysteresis_share: float = 0.9014
+    constant_share: float = 0.03754
     field_weakening_ratio: float = 3.0
     launch_adhesion: float = 0.5
-    mechanical_share: float = 0.3
-    induction_magnetising_share: float = 0.5
-    induction_copper_factor: float = 1.5
-    eesm_excitation_share: float = 0.3
-    eesm_copper_factor: float = 1.2
+    mechanical_share: float = 0.5223
+    induction_magnetising_share: float = 1.751
+    induction_copper_factor: float = 1.497
+    eesm_excitation_share: float = 0.2468
+    eesm_copper_factor: float = 1.158
     inverter_loss_share: float = 0.4
-    sic_inverter_factor: float = 0.6
+    sic_inverter_factor: float = 0.3
 
 
 MOTOR_CONSTANTS = MotorConstants()
@@ -583,7 +587,7 @@ def _machine_losses(p_one, t_one, wb, kind, inverter, c):
 
 
 def _motor_shape(rated_power_w, peak_torque_nm, base_speed_radps, machines, c, turning=1,
-                 machine_type='pm', secondary_type='same', inverter='igbt'):
+                 machine_type='pm', secondary_type='same', inverter='igbt', primary_share=0.0):
     """Loss coefficients of :func:`generic_motor`: ((k0, k1, k2, k4), partial or None).
 
     All machines energised, torque split to minimise the copper loss (k4 = 1/Σ 1/k4_i);
@@ -591,17 +595,22 @@ def _motor_shape(rated_power_w, peak_torque_nm, base_speed_radps, machines, c, t
     """
     n = max(1, int(machines))
     second = machine_type if secondary_type in ('same', '') else secondary_type
-    each = [_machine_losses(rated_power_w / n, peak_torque_nm / n, base_speed_radps,
-                            machine_type if i == 0 else second, inverter, c) for i in range(n)]
+    share = [1.0]
+    if n > 1:
+        s1 = primary_share or 1.0 / n
+        share = [s1] + [(1.0 - s1) / (n - 1)] * (n - 1)
+    each = [_machine_losses(rated_power_w * share[i], peak_torque_nm * share[i],
+                            base_speed_radps, machine_type if i == 0 else second, inverter, c)
+            for i in range(n)]
     full = (sum(m[0] for m in each), sum(m[1] for m in each), sum(m[2] for m in each),
             1.0 / sum(1.0 / m[3] for m in each))
     if n == 1:
-        return full, None
+        return full, None, 1.0
     drag = each[1:max(1, int(turning))]
     first = each[0]
     partial = (first[0], first[1] + sum(m[4] for m in drag), first[2] + sum(m[5] for m in drag),
                first[3])
-    return full, partial
+    return full, partial, share[0]
 
 
 def motor_efficiency_grid(k, peak_torque_nm, base_speed_radps, max_speed_radps, n=61):
@@ -641,7 +650,7 @@ def motor_base_speed(rated_power_w, max_speed_radps=0.0, mass_kg=0.0, wheel_radi
 def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
                   peak_efficiency=0.0, max_speed_radps=0.0, machines=1, constants=None,
                   machines_turning=0, machine_type='pm', secondary_type='same',
-                  inverter='igbt'):
+                  inverter='igbt', primary_share=0.0):
     """Machine + inverter (2.36)/(2.37) from rated power, peak torque or base speed, ω_max.
 
     Two of (rated power P_r, peak torque k_m7, base speed ω_b) give the third (P_r = k_m7
@@ -687,8 +696,9 @@ def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
     elif not p > 0:
         p = t * wb
     w_max = max_speed_radps if max_speed_radps > wb else 3.0 * wb
-    (k0, k1, k2, k4), partial = _motor_shape(p, t, wb, machines, c, machines_turning or 1,
-                                             machine_type, secondary_type, inverter)
+    (k0, k1, k2, k4), partial, s1 = _motor_shape(p, t, wb, machines, c, machines_turning or 1,
+                                                 machine_type, secondary_type, inverter,
+                                                 primary_share)
     if peak_efficiency:
         # the copper term sets the peak (where it equals the no-load loss): solve for it
         lo, hi = 1e-4 * p / t ** 2, 2.0 * p / t ** 2
@@ -711,7 +721,7 @@ def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
            1.0}
     if partial:
         out['motor.partial_k'] = [partial[0], partial[1], partial[2], 1.0, partial[3], 0.0, 0.0]
-        out['motor.partial_torque_fraction'] = 1.0 / max(1, int(machines))
+        out['motor.partial_torque_fraction'] = s1
     return out
 
 
@@ -862,7 +872,8 @@ def derived_values(values):
                                  machines_turning=get('motor.machines_turning'),
                                  machine_type=get('motor.machine_type'),
                                  secondary_type=get('motor.secondary_machine_type'),
-                                 inverter=get('motor.inverter')))
+                                 inverter=get('motor.inverter'),
+                                 primary_share=get('motor.primary_share')))
     chem = get('battery.chemistry')
     if chem != 'none':
         q = get('battery.capacity_ah') if 'battery.capacity_ah' in values and \

@@ -68,14 +68,15 @@ class BevConstants:
     """Global constants of the validation BEV (not per vehicle)."""
 
     drivetrain_efficiency: float = 0.97     # single reduction + differential
-    rotating_fraction: float = 0.0454        # tuned
+    rotating_fraction: float = 0.0213        # tuned
     wheel_radius_m: float = 0.34
     aux_power_w: float = 250.0              # 12 V loads and pumps, no climate control
-    charger_efficiency: float = 0.8896      # level-2 on-board charger, AC → DC (tuned)
+    charger_efficiency: float = 0.8826      # level-2 on-board charger, AC → DC (tuned)
     charge_power_w: float = 7200.0
     regen_min_speed_mps: float = 1.4
     nominal_voltage_v: float = 400.0
-    two_speed_efficiency: float = 0.97      # gears = 2: shift clutches and a second mesh
+    two_speed_efficiency: float = 0.900      # gears = 2: shift clutches and a second mesh
+    primary_share: float = 0.6              # all-wheel drives: primary machine's share (rule)
 
 
 _MACHINE_TABLE = []
@@ -136,6 +137,19 @@ def split(rows):
             [r for r in rows[1::2] if not excluded_reason(r)])
 
 
+def machine_label(row):
+    """Group label of the machine types of ``row``: 'pm', 'pm + induction, sic', ..."""
+    spec = machine_spec(row)
+    if not spec:
+        return 'not in the table (pm)'
+    kinds = [spec['machine_type']]
+    second = spec['secondary_machine_type']
+    if machines(row) > 1 and second not in ('same', '', kinds[0]):
+        kinds.append(second)
+    label = ' + '.join(kinds)
+    return label + (', sic' if spec['inverter'] == 'sic' else '')
+
+
 def rated_power_w(row, mass_kg):
     """Traction power [W]: the list's rated hp, or the power rule when that is implausible.
 
@@ -192,6 +206,7 @@ def vehicle_values(row, bc=BevConstants()):
         'motor.machine_type': spec.get('machine_type') or 'pm',
         'motor.secondary_machine_type': spec.get('secondary_machine_type') or 'same',
         'motor.inverter': spec.get('inverter') or 'igbt',
+        'motor.primary_share': bc.primary_share if n > 1 else 0.0,
         'motor.regen_min_speed_mps': bc.regen_min_speed_mps,
         'electrical.aux_power_w': bc.aux_power_w,
         'battery.model': 'circuit',
@@ -281,7 +296,7 @@ TUNED = {  # name -> (object, lo, hi)
     'induction_copper_factor': ('motor', 1.0, 2.5),
     'eesm_excitation_share': ('motor', 0.0, 2.0),
     'eesm_copper_factor': ('motor', 1.0, 2.0),
-    'sic_inverter_factor': ('motor', 0.2, 1.0),
+    'sic_inverter_factor': ('motor', 0.3, 1.0),
     'two_speed_efficiency': ('vehicle', 0.85, 0.97),
 }
 
@@ -319,10 +334,11 @@ def main(argv=None):
     listed = load_rows()[:args.limit or None]
     rows, excluded = comparable(listed)
     train, test = split(listed)
+    bc = apply(current_params())
     if args.tune:
         params, _ = tune(train)
         print('tuned:', params)
-    bc = apply(current_params())
+        bc = apply(params)
     for title, sub in (('held-out (odd rows)', test), ('training (even rows)', train),
                        ('all', rows)):
         e = errors(sub, bc)

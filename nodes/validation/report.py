@@ -75,6 +75,7 @@ def bev_records(rows=None):
                 'class': row.get('vehicle_type', 'Car'), 'make': row['make'].upper(),
                 'group': 'all-wheel drive' if row.get('drive', '') in ('A', '4', 'P')
                 else 'two-wheel drive', 'split': _split(position[id(row)]),
+                'machine': bev.machine_label(row),
                 'detail': f"{row['rated_hp']} hp, ETW {row['etw_lb']} lb"}
     return _records(bev, bev.comparable(rows)[0], describe, ('motor_eff',))
 
@@ -364,6 +365,8 @@ def page(plot_name=''):
     held_ev = [r for r in ev if r['split'] == 'held-out']
     lines += ['', error_table(ev, 'class', 'By class'), '',
               error_table(ev, 'group', 'By drive'), '',
+              error_table(ev, 'machine', 'By machine type (primary + secondary machine, '
+                          'inverter; from `config/validation/bev_machine_types.csv`)'), '',
               error_table(held_ev, 'class', 'Held-out half, by class'), '',
               error_table(held_ev, 'group', 'Held-out half, by drive'), '',
               '**Worst 10**', '', worst_table(ev, unit='kWh/100 mi'), '',
