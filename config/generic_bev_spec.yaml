@@ -16,6 +16,8 @@
                 rolling_coefficient: 0.0085, air_density_kgpm3: 1.2}
     motor:
       model: generic
+      machine_type: pm              # interior permanent-magnet synchronous machine
+      inverter: igbt
       rated_power_w: 80000.0        # peak power
       k_m7: 254.0                   # peak torque (base speed = 80 kW / 254 N·m)
       # losses from the size rules of energy_models.generic (peak 95.9 %); give

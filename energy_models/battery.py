@@ -56,11 +56,14 @@ PARAMETERS = (
           'η_ch of the on-board charger, AC from the wall to DC at the battery (wall energy)'),
     Param('charger.power_w', FLOAT, 7200.0, 'W', 500.0, 400e3,
           'DC charging power P_ch for the wall-energy conversion (battery charge loss)'),
+    Param('charger.standby_power_w', FLOAT, 0.0, 'W', 0.0, 5000.0,
+          'P_sb drawn while the car charges (12 V loads, battery management, coolant pump), '
+          'paid over the charging time (C2)'),
 )
 
 
 def wall_energy_j(battery_energy_j, ocv_v, resistance_ohm, charger_efficiency=0.90,
-                  charge_power_w=7200.0):
+                  charge_power_w=7200.0, standby_power_w=0.0):
     """AC energy from the wall [J] that puts back ``battery_energy_j`` of chemical energy.
 
     Recharging at DC power P_ch through the circuit (2.39): the cell chemistry receives
@@ -70,12 +73,20 @@ def wall_energy_j(battery_energy_j, ocv_v, resistance_ohm, charger_efficiency=0.
 
         E_wall = E_b / (η_b,ch · η_ch)                                             (C1)
 
-    This is what the EPA BEV procedure (SAE J1634) measures: the AC recharge energy after the
-    test divided by the distance. ``battery_energy_j`` ≤ 0 (net regeneration) gives 0.
+    The loads that run while the car charges (P_sb: 12 V control units, battery management,
+    coolant pump) are drawn for the charging time t_ch = E_b / (η_b,ch P_ch)::
+
+        E_wall = E_b / (η_b,ch · η_ch) · (1 + η_ch P_sb / P_ch)                   (C2)
+
+    so the charge is the less efficient the lower its power (a 200 W standby costs 13 % at
+    1.4 kW, 1.6 % at 11 kW). This is what the EPA BEV procedure (SAE J1634) measures: the AC
+    recharge energy after the test divided by the distance. ``battery_energy_j`` ≤ 0 (net
+    regeneration) gives 0.
     """
     root = math.sqrt(ocv_v * ocv_v + 4.0 * resistance_ohm * charge_power_w)
     eta_b = 2.0 * ocv_v / (ocv_v + root)
-    return max(0.0, float(battery_energy_j)) / (eta_b * charger_efficiency)
+    return (max(0.0, float(battery_energy_j)) / (eta_b * charger_efficiency)
+            * (1.0 + charger_efficiency * standby_power_w / charge_power_w))
 
 
 def battery_current(terminal_power_w, ocv_v, resistance_ohm):

@@ -542,17 +542,17 @@ class MotorConstants:
     inverter's (switching, conduction); sic_inverter_factor: SiC MOSFET / IGBT inverter loss.
     """
 
-    copper_fraction: float = 0.1405
-    no_load_fraction: float = 0.004551
-    no_load_power_exponent: float = 0.4795
-    hysteresis_share: float = 0.9014
-    constant_share: float = 0.03754
+    copper_fraction: float = 0.1398
+    no_load_fraction: float = 0.005994
+    no_load_power_exponent: float = 0.498
+    hysteresis_share: float = 0.5337
+    constant_share: float = 0.03055
     field_weakening_ratio: float = 3.0
     launch_adhesion: float = 0.5
-    mechanical_share: float = 0.5223
-    induction_magnetising_share: float = 1.751
-    induction_copper_factor: float = 1.497
-    eesm_excitation_share: float = 0.2468
+    mechanical_share: float = 0.5996
+    induction_magnetising_share: float = 1.393
+    induction_copper_factor: float = 1.49
+    eesm_excitation_share: float = 0.2685
     eesm_copper_factor: float = 1.158
     inverter_loss_share: float = 0.4
     sic_inverter_factor: float = 0.3

@@ -169,23 +169,31 @@ def test_generic_motor_peak_efficiency_and_base_speed_rule():
     assert wb == pytest.approx(150e3 / (0.5 * 2000.0 * 9.80665 * 0.34 / 9.0))
     assert generic.motor_base_speed(150e3, 1500.0) == pytest.approx(500.0)   # ω_max / 3
     assert generic.motor_base_speed(1e6, 1500.0, 500.0, 0.34, 9.0) == 1000.0  # ≤ ω_max / 1.5
-    # two machines: the no-load loss is one machine's, P_nl ∝ (P_r / 2)^β; copper unchanged
+    # two machines of half the power: all excited, each pays P_nl ∝ (P_r / 2)^β, copper of
+    # the optimal split unchanged; the partial mode (2.36b) has the first one alone, the
+    # other disconnected (turning 1) or dragging its iron loss unexcited (turning 2, PM)
     one = generic.generic_motor(400e3, 800.0, max_speed_radps=1600.0)
     two = generic.generic_motor(400e3, 800.0, max_speed_radps=1600.0, machines=2)
     both = generic.generic_motor(400e3, 800.0, max_speed_radps=1600.0, machines=2,
                                  machines_turning=2)
     beta = generic.MOTOR_CONSTANTS.no_load_power_exponent
-    for k in ('motor.k_m0', 'motor.k_m1', 'motor.k_m2'):
-        assert two[k] == pytest.approx(one[k] * 0.5 ** beta, rel=1e-12)
-        # both turning: twice one half-size machine, more than one machine of the total
-        assert both[k] == pytest.approx(2 * two[k], rel=1e-12) and both[k] > one[k]
-    assert two['motor.k_m4'] == one['motor.k_m4'] == both['motor.k_m4']
+    for i, k in enumerate(('motor.k_m0', 'motor.k_m1', 'motor.k_m2')):
+        half = one[k] * 0.5 ** beta
+        assert two[k] == pytest.approx(2 * half, rel=1e-12) and two[k] > one[k]
+        assert both[k] == two[k]
+        assert two['motor.partial_k'][i] == pytest.approx(half, rel=1e-12)
+        assert both['motor.partial_k'][i] == pytest.approx(half if i == 0 else 2 * half,
+                                                           rel=1e-12)
+    assert two['motor.k_m4'] == pytest.approx(one['motor.k_m4'], rel=1e-12)
+    assert two['motor.partial_k'][4] == pytest.approx(2 * one['motor.k_m4'], rel=1e-12)
+    assert two['motor.partial_torque_fraction'] == 0.5 and one['motor.partial_k'] == []
     cfg = validate_config({'vehicle.powertrain': 'bev', 'motor.model': 'generic',
                            'motor.rated_power_w': 400e3, 'motor.k_m7': 800.0,
                            'motor.max_speed_radps': 1600.0, 'motor.gear_ratio': 9.0,
                            'motor.machines': 2, 'motor.machines_turning': 2,
                            'battery.capacity_ah': 200.0, 'battery.ocv_v': [400.0]})
     assert cfg['motor.k_m0'] == pytest.approx(both['motor.k_m0'], rel=1e-12)
+    assert cfg['motor.partial_k'] == pytest.approx(both['motor.partial_k'], rel=1e-12)
 
 
 def test_wall_energy_through_charger_and_battery_resistance():

@@ -68,14 +68,15 @@ class BevConstants:
     """Global constants of the validation BEV (not per vehicle)."""
 
     drivetrain_efficiency: float = 0.97     # single reduction + differential
-    rotating_fraction: float = 0.0213        # tuned
+    rotating_fraction: float = 0.0237        # tuned
     wheel_radius_m: float = 0.34
     aux_power_w: float = 250.0              # 12 V loads and pumps, no climate control
-    charger_efficiency: float = 0.8826      # level-2 on-board charger, AC → DC (tuned)
+    charger_efficiency: float = 0.9341      # level-2 on-board charger, AC → DC (tuned)
     charge_power_w: float = 7200.0
+    charge_standby_power_w: float = 250.0   # the 12 V loads run on while the car charges (C2)
     regen_min_speed_mps: float = 1.4
     nominal_voltage_v: float = 400.0
-    two_speed_efficiency: float = 0.900      # gears = 2: shift clutches and a second mesh
+    two_speed_efficiency: float = 0.889      # gears = 2: shift clutches and a second mesh
     primary_share: float = 0.6              # all-wheel drives: primary machine's share (rule)
 
 
@@ -218,6 +219,7 @@ def vehicle_values(row, bc=BevConstants()):
         'battery.soc_max': 1.0,
         'charger.efficiency': bc.charger_efficiency,
         'charger.power_w': bc.charge_power_w,
+        'charger.standby_power_w': bc.charge_standby_power_w,
     }
 
 
@@ -238,7 +240,7 @@ def predict(row, bc=BevConstants()):
         soc = 0.5 * (float(o['soc_start'][0]) + float(o['soc'][-1]))
         e_wall = wall_energy_j(e_b, float(pt.battery.ocv(soc)),
                                float(pt.battery.resistance(soc)), cfg['charger.efficiency'],
-                               cfg['charger.power_w'])
+                               cfg['charger.power_w'], cfg['charger.standby_power_w'])
         miles = float(np.sum(o['speed_mps'] * dt)) / 1609.344
         out[name] = e_wall / 3.6e6 / miles * 100.0
         pm, wm = o['motor_power_w'], o['motor_torque_nm'] * o['motor_speed_radps']
@@ -289,7 +291,7 @@ TUNED = {  # name -> (object, lo, hi)
     'copper_fraction': ('motor', 0.01, 0.3),
     'hysteresis_share': ('motor', 0.0, 1.0),
     'constant_share': ('motor', 0.0, 0.8),
-    'charger_efficiency': ('vehicle', 0.85, 0.96),
+    'charger_efficiency': ('vehicle', 0.85, 0.97),
     'rotating_fraction': ('vehicle', 0.0, 0.05),
     'mechanical_share': ('motor', 0.1, 0.6),
     'induction_magnetising_share': ('motor', 0.0, 3.0),
@@ -314,12 +316,49 @@ def apply(params):
     return BevConstants(**{k: v for k, v in params.items() if TUNED[k][0] == 'vehicle'})
 
 
+SHAPE_SIZES = ((30e3, 120.0, 9000.0), (80e3, 254.0, 10390.0), (211e3, 420.0, 18000.0),
+               (480e3, 900.0, 16000.0), (820e3, 1200.0, 20000.0), (1100e3, 1400.0, 20000.0))
+PEAK_RANGE = (0.95, 0.98)   # published machine + inverter maps: 94-97 % peak, none above 98 %
+CRUISE_MIN = 0.90           # and ≥ 90 % at highway cruise (20 kW at 0.4 ω_max)
+
+
+def shape_violation(sizes=SHAPE_SIZES):
+    """How far the generic PM machines (M1) of ``sizes`` (P_r [W], k_m7 [N·m], rpm) leave the
+    published shape: peak in :data:`PEAK_RANGE` (≥ 0.94 below 80 kW), highway cruise ≥
+    :data:`CRUISE_MIN`; 0 when every size has it (sum of the shortfalls, in efficiency)."""
+    out = 0.0
+    for p, t, rpm in sizes:
+        d = generic.generic_motor(p, t, max_speed_radps=rpm * RPM)
+        k = (d['motor.k_m0'], d['motor.k_m1'], d['motor.k_m2'], d['motor.k_m4'])
+        w_max = rpm * RPM
+        peak = float(np.nanmax(generic.motor_efficiency_grid(
+            k, t, d['motor.base_speed_radps'], w_max, 121)[2]))
+        lo = PEAK_RANGE[0] if p >= 80e3 else PEAK_RANGE[0] - 0.01
+        out += max(0.0, lo - peak) + max(0.0, peak - PEAK_RANGE[1])
+        wh = 0.4 * w_max
+        t_h = 20e3 / wh
+        eta = 20e3 / (20e3 + k[0] + k[1] * wh + k[2] * wh * wh + k[3] * t_h * t_h)
+        out += max(0.0, CRUISE_MIN - eta)
+    return out
+
+
+def objective(rows, bc):
+    """:func:`score` plus a penalty where a generic machine leaves the published shape.
+
+    The list alone would buy a few tenths of a percent with machines no published map shows
+    (a 1.1 MW drive peaking above 98 %, a 30 kW one below 94 %); :func:`shape_violation`
+    keeps the tuned constants physical.
+    """
+    return score(rows, bc) + 10.0 * shape_violation()
+
+
 def tune(rows, sweeps=2, log=print):
-    """Bounded golden-section coordinate search of :data:`TUNED` minimising :func:`score`."""
+    """Bounded golden-section coordinate search of :data:`TUNED` minimising :func:`objective`."""
     params = current_params()
-    log(f'start: {score(rows, apply(params)):.4f}')
+    log(f'start: {objective(rows, apply(params)):.4f}')
     params, best = coordinate_search(
-        lambda p: score(rows, apply(p)), params, {k: (lo, hi) for k, (_, lo, hi) in TUNED.items()},
+        lambda p: objective(rows, apply(p)), params,
+        {k: (lo, hi) for k, (_, lo, hi) in TUNED.items()},
         sweeps, 10, lambda sweep, name, x, b: log(f'sweep {sweep} {name} = {x:.6g}: {b:.4f}'))
     apply(params)
     return params, best
