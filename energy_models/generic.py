@@ -542,18 +542,18 @@ class MotorConstants:
     inverter's (switching, conduction); sic_inverter_factor: SiC MOSFET / IGBT inverter loss.
     """
 
-    copper_fraction: float = 0.1398
-    no_load_fraction: float = 0.005994
-    no_load_power_exponent: float = 0.498
-    hysteresis_share: float = 0.5337
-    constant_share: float = 0.03055
+    copper_fraction: float = 0.1392
+    no_load_fraction: float = 0.005663
+    no_load_power_exponent: float = 0.5001
+    hysteresis_share: float = 0.7682
+    constant_share: float = 0.03435
     field_weakening_ratio: float = 3.0
     launch_adhesion: float = 0.5
     mechanical_share: float = 0.5996
-    induction_magnetising_share: float = 1.393
+    induction_magnetising_share: float = 1.506
     induction_copper_factor: float = 1.49
-    eesm_excitation_share: float = 0.2685
-    eesm_copper_factor: float = 1.158
+    eesm_excitation_share: float = 0.3234
+    eesm_copper_factor: float = 1.119
     inverter_loss_share: float = 0.4
     sic_inverter_factor: float = 0.3
 

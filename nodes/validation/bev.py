@@ -68,15 +68,15 @@ class BevConstants:
     """Global constants of the validation BEV (not per vehicle)."""
 
     drivetrain_efficiency: float = 0.97     # single reduction + differential
-    rotating_fraction: float = 0.0237        # tuned
+    rotating_fraction: float = 0.01486        # tuned
     wheel_radius_m: float = 0.34
     aux_power_w: float = 250.0              # 12 V loads and pumps, no climate control
-    charger_efficiency: float = 0.9341      # level-2 on-board charger, AC → DC (tuned)
+    charger_efficiency: float = 0.9358      # level-2 on-board charger, AC → DC (tuned)
     charge_power_w: float = 7200.0
     charge_standby_power_w: float = 250.0   # the 12 V loads run on while the car charges (C2)
     regen_min_speed_mps: float = 1.4
     nominal_voltage_v: float = 400.0
-    two_speed_efficiency: float = 0.889      # gears = 2: shift clutches and a second mesh
+    two_speed_efficiency: float = 0.8899      # gears = 2: shift clutches and a second mesh
     primary_share: float = 0.6              # all-wheel drives: primary machine's share (rule)
 
 
