@@ -568,8 +568,8 @@ def _machine_losses(p_one, t_one, wb, kind, inverter, c):
     terms, and the drag (ω, ω²) when it turns unexcited with its inverter off.
     """
     p_nl = c.no_load_fraction * 100e3 * (p_one / 100e3) ** c.no_load_power_exponent
-    inv = 1.0 - c.inverter_loss_share * (1.0 - (c.sic_inverter_factor if inverter == 'sic'
-                                                 else 1.0))
+    sic = c.sic_inverter_factor if inverter == 'sic' else 1.0
+    inv = 1.0 - c.inverter_loss_share * (1.0 - sic)
     k0 = c.constant_share * p_nl * inv
     rest = (1.0 - c.constant_share) * p_nl
     k1 = c.hysteresis_share * rest / wb

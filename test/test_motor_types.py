@@ -91,8 +91,8 @@ def test_two_machine_drive_partial_mode_by_hand(second, turning, drag_factor):
     t = 2.0                                             # light load: partial is cheaper
     expected = t * wb + _p_nl(p1) + drag_factor * iron2 + k4_1 * t * t
     assert m.electric_power(t, wb) == pytest.approx(expected, rel=1e-9)
-    assert m.electric_power(0.0, wb) - _p_nl(p1) == pytest.approx(drag_factor * iron2,
-                                                                   rel=1e-9)
+    drag = m.electric_power(0.0, wb) - _p_nl(p1)
+    assert drag == pytest.approx(drag_factor * iron2, rel=1e-9)
     # beyond the primary's torque only the all-machines mode (every machine excited)
     t_big = 0.9 * 310.0
     mag = {'pm': 0.0, 'induction': C.induction_magnetising_share,

@@ -69,6 +69,8 @@ def _list_command(name):
             group = 'transmission' if name == 'epa' else 'drive'
             print(report.error_table(records, 'class', 'by class'), end='\n\n')
             print(report.error_table(records, 'group', f'by {group}'), end='\n\n')
+            if name == 'bev':
+                print(report.error_table(records, 'machine', 'by machine type'), end='\n\n')
             print(report.worst_table(records, args.worst, unit))
             print(f"\n{s['representable']}/{s['n']} representable; mean |error| over both "
                   f"cycles {100 * s['both']['mean_abs']:.2f} %")

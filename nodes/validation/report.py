@@ -343,6 +343,7 @@ def page(plot_name=''):
     eff_h = np.median([r['hwfet_motor_eff'] for r in _ok(ev)])
     eff_c = np.median([r['udds_motor_eff'] for r in _ok(ev)])
     ev_rows = bev.comparable(bev.load_rows())[0]
+    bc = bev.BevConstants()
     excluded = bev_excluded()
     replaced = [r for r in ev_rows
                 if bev.rated_power_w(r, bev.number(r, 'etw_lb') * bev.LB_KG)[1]]
@@ -352,7 +353,14 @@ def page(plot_name=''):
               f'battery resistance and the on-board charger (C1). Median motor + inverter '
               f'efficiency in traction: HWFET {eff_h:.3f}, UDDS {eff_c:.3f}. The global '
               'constants were tuned on the even rows of the shipped list (training half); '
-              'the odd rows are held out.', '',
+              'the odd rows are held out. Besides the list\'s columns, each vehicle gets the '
+              'machine types of its axles, its inverter semiconductors and a secondary '
+              'machine\'s disconnect as its manufacturer publishes them '
+              '(`config/validation/bev_machine_types.csv`, one spec-sheet table; the '
+              'constants of each machine type are global), and the list\'s number of gears '
+              f'(two-speed gearboxes: drivetrain efficiency {bc.two_speed_efficiency:.3f} '
+              f'against {bc.drivetrain_efficiency:.2f}; only the Porsche Taycan '
+              'and Audi e-tron GT platform has two).', '',
               f'{len(ev_rows)} of {len(ev_rows) + len(excluded)} configurations compared; '
               f'{len(excluded)} excluded as not comparable:', '']
     lines += [f"- {r['make']} {r['model']} ({r['test_vehicle_id']}/{r['configuration']}): "
@@ -373,10 +381,10 @@ def page(plot_name=''):
               '**What the list\'s columns allow.** The best linear correction on power, test '
               'weight, power/weight, N/V, targets A and C, drive and class, fitted in-sample, '
               'lowers the mean |error| from {:.2f} to {:.2f} %; one factor per make (in-sample, '
-              'not a model) would give {:.2f} %: most of what is left is a spread between '
-              'makes, i.e. technology the list does not name (motor type, induction or '
-              'permanent magnet; inverter semiconductors; charger; brake blending; thermal '
-              'management during the test and the recharge).'.format(
+              'not a model) would give {:.2f} %: what is left is mostly a spread between '
+              'makes, i.e. technology neither the list nor the machine-type table names '
+              '(charger, brake blending, thermal management during the test and the '
+              'recharge, the real split of power between the axles).'.format(
                   *(100 * x for x in bev_feature_bound(ev_rows, ev)), 100 * make_bound(ev)),
               '',
               '## Per-second fuel against a dynamometer (ANL D3, 2018 Camry 2.5 L 8-speed)',
