@@ -127,8 +127,9 @@ PARAMETERS = (
     Param('motor.machines', INT, 1, '-', 1, 4,
           'generic motor: number of traction machines sharing the rated power'),
     Param('motor.machines_turning', INT, 0, '-', 1, 4,
-          'generic motor: machines whose no-load loss is paid (they turn with the wheels, '
-          'no disconnect); 0 = one', allow_zero=True),
+          'generic motor: machines that turn with the wheels (no disconnect); unexcited in '
+          'the partial mode (2.36b) they drag by type, the others nothing; 0 = one',
+          allow_zero=True),
     Param('motor.machine_type', STR, 'pm', choices=('pm', 'induction', 'eesm'),
           description='generic motor: primary machine type: pm (permanent magnet, incl. '
                       'PM-assisted reluctance), induction (asynchronous), eesm (externally '
@@ -662,14 +663,17 @@ def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
     - copper and inverter conduction ∝ I² ∝ T²: k_m4 = c_cu P_r / k_m7² (``copper_fraction``
       of the rated power at peak torque, before scaling);
     - no-load loss P_nl at base speed (iron, friction, windage, constant inverter/control
-      loss) of one machine of P_1 = P_r / ``machines``, P_nl = f_nl · 100 kW · (P_1/100 kW)^β:
-      a constant share (inverter, pump) and iron loss c_h ω + c_e ω² (hysteresis ∝ ω, eddy
-      currents ∝ ω²: together the ω^1.5…2 of measured machines); with several machines the
-      no-load loss is paid by the ``machines_turning`` of them that turn with the wheels
-      (default one: the others are disconnected or unexcited), n_turn · P_nl(P_1). In the
-      EPA BEV list an all-wheel drive fits best as two machines that both turn (a
-      permanent-magnet machine drags its iron loss, every one its bearings, seals and
-      gear mesh), see ``docs/calibration.md``;
+      loss) of one machine of P_1, P_nl = f_nl · 100 kW · (P_1/100 kW)^β: a constant share
+      (inverter, pump) and iron loss c_h ω + c_e ω² (hysteresis ∝ ω, eddy currents ∝ ω²:
+      together the ω^1.5…2 of measured machines);
+    - machine type and inverter (``machine_type``, ``secondary_type``, ``inverter``) shift
+      these terms by (M2) (:func:`_machine_losses`, ``docs/calibration.md``);
+    - several machines (``machines`` n): the primary has ``primary_share`` s of P_r and
+      k_m7 (0: 1/n), the others the rest; k_m0..k_m4 are those of every machine excited
+      (no-load losses added, copper of the optimal torque split), ``motor.partial_k`` those
+      of the primary alone with the other ``machines_turning`` − 1 dragging unexcited (PM:
+      iron and mechanical loss; induction, EESM: mechanical only) and the rest
+      disconnected, for |T| ≤ s T_max (``motor.partial_torque_fraction``), (2.36b);
     - with ``peak_efficiency`` given (not 0), k_m4 is solved (bisection) so that the map's
       maximum efficiency (over 0 < T ≤ T_max(ω), ω ≤ ω_max) equals it (machine + inverter:
       0.94-0.97 in published maps, e.g. the Oak Ridge benchmarks of the 2010 Prius, 2012
@@ -681,7 +685,7 @@ def generic_motor(rated_power_w=0.0, peak_torque_nm=0.0, base_speed_radps=0.0,
     In field weakening the iron loss rises less steeply (the flux is weakened) while the
     d-axis current adds copper loss; the measured maps show both to first order as one
     ω-polynomial at low torque, which (M1) keeps. Returns ``motor.*`` values (k_m0..k_m7,
-    base_speed_radps).
+    base_speed_radps, partial_k, partial_torque_fraction).
     """
     c = constants or MOTOR_CONSTANTS
     p, t, wb = rated_power_w, peak_torque_nm, base_speed_radps

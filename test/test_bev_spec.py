@@ -1,5 +1,8 @@
-"""BEV spec-sheet inputs: wall energy with the charging standby load (C2), the machine-type
-table of the EPA list (config validity), and the shipped spec-sheet BEV config."""
+"""BEV spec-sheet inputs: wall energy, machine-type table, the spec-sheet BEV config.
+
+Wall energy with the charging standby load (C2) by hand; the machine-type table of the EPA
+list (config validity, lookup); the shipped spec-sheet BEV config with its machine type.
+"""
 import math
 
 import pytest

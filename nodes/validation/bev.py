@@ -9,9 +9,13 @@ folder's README) a config is built from the list's columns alone (:func:`vehicle
   without a usable N/V (999.9) from the axle ratio, or 9 when neither is given,
 - motor: ``motor.model: generic`` from the rated power, with the base speed of the
   launch-adhesion rule (:func:`energy_models.generic.motor_base_speed`), the maximum speed
-  at :data:`TOP_SPEED_MPH`; an all-wheel drive (drive A, 4, P) as two machines of half the
-  power each that both turn and pay their no-load loss (:func:`machines`; the list does not
-  count motors beyond the drive code),
+  at :data:`TOP_SPEED_MPH`; an all-wheel drive (drive A, 4, P) as two machines, the
+  primary with :attr:`BevConstants.primary_share` of the power, driving alone at light load
+  while the other coasts unexcited ((2.36b); :func:`machines`; the list does not count
+  motors beyond the drive code); machine types, inverter and a secondary disconnect from
+  the manufacturers' descriptions in ``config/validation/bev_machine_types.csv``
+  (:func:`machine_spec`; unknown: PM on IGBT), the drivetrain efficiency of a two-speed
+  gearbox from the list's gears,
 - battery: ``battery.chemistry: nmc`` at 400 V, energy by the size rule
   (:data:`BATTERY_KWH_PER_KG` of test mass; the list does not give it).
 
@@ -323,9 +327,12 @@ CRUISE_MIN = 0.90           # and ≥ 90 % at highway cruise (20 kW at 0.4 ω_ma
 
 
 def shape_violation(sizes=SHAPE_SIZES):
-    """How far the generic PM machines (M1) of ``sizes`` (P_r [W], k_m7 [N·m], rpm) leave the
-    published shape: peak in :data:`PEAK_RANGE` (≥ 0.94 below 80 kW), highway cruise ≥
-    :data:`CRUISE_MIN`; 0 when every size has it (sum of the shortfalls, in efficiency)."""
+    """How far the generic PM machines (M1) of ``sizes`` leave the published shape.
+
+    ``sizes``: (P_r [W], k_m7 [N·m], rpm). Shape: peak in :data:`PEAK_RANGE` (≥ 0.94 below
+    80 kW), highway cruise ≥ :data:`CRUISE_MIN`. Returns the sum of the shortfalls (in
+    efficiency), 0 when every size has the shape.
+    """
     out = 0.0
     for p, t, rpm in sizes:
         d = generic.generic_motor(p, t, max_speed_radps=rpm * RPM)
