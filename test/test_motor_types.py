@@ -75,7 +75,8 @@ def test_induction_part_load_efficiency_below_pm_and_peak_in_published_range():
 
 
 @pytest.mark.parametrize('second,turning,drag_factor', [
-    ('pm', 2, 1.0), ('induction', 2, None), ('eesm', 2, None), ('pm', 1, 0.0)])
+    ('pm', 2, 1.0), ('induction', 2, None), ('eesm', 2, None), ('pm', 1, 0.0),
+    ('induction', 1, 0.0)])
 def test_two_machine_drive_partial_mode_by_hand(second, turning, drag_factor):
     """Primary alone at light load; the other machine drags (PM), less (unexcited), or not."""
     share = 0.6
