@@ -878,6 +878,9 @@ def derived_values(values):
                                  secondary_type=get('motor.secondary_machine_type'),
                                  inverter=get('motor.inverter'),
                                  primary_share=get('motor.primary_share')))
+        if values.get('vehicle.powertrain', 'bev') != 'bev':   # (2.36b): the BEV chain's
+            out['motor.partial_k'] = []     # (hybrids invert the single map, (2.36))
+            out['motor.partial_torque_fraction'] = 1.0
     chem = get('battery.chemistry')
     if chem != 'none':
         q = get('battery.capacity_ah') if 'battery.capacity_ah' in values and \

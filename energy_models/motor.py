@@ -160,7 +160,8 @@ def motor_operation(motor, wheel_force_n, speed_mps, ratio, wheel_radius_m, effi
 def explicit_motor_energy(motor, road, iv, ratio, wheel_radius_m, efficiency, mask=None):
     """Electric energy ∫ P_m dt [J] by the explicit form (2.42)-(2.45), traction + braking.
 
-    Valid for k_m5 = k_m6 = 0, k_b = 1, no torque clipping, a flat straight windless road
+    Valid for k_m5 = k_m6 = 0, one mode (no ``partial_k``), k_b = 1, no torque clipping, a
+    flat straight windless road
     (F_w = m_t a + C0 + C1 v + C2 v²) and η_b = 1 (so ∫P_b = ∫P_m without auxiliaries).
     σ = +1 in traction (F_w ≥ 0), -1 in braking; K = k_m4 r_w² / (η_t^(2σ) γ_m²).
     """
@@ -198,6 +199,9 @@ def check_motor(values):
     """Cross-parameter rules of the machine (used by the config validator)."""
     if values['vehicle.powertrain'] not in _EM:
         return
+    if values.get('motor.partial_k') and values['vehicle.powertrain'] != 'bev':
+        raise ConfigError('motor.partial_k (a multi-machine drive, (2.36b)) is supported for '
+                          f"vehicle.powertrain bev only, not {values['vehicle.powertrain']}")
     if values['motor.base_speed_radps'] >= values['motor.max_speed_radps']:
         raise ConfigError(f"motor.base_speed_radps = {values['motor.base_speed_radps']:g} must "
                           f"be below motor.max_speed_radps = {values['motor.max_speed_radps']:g}")

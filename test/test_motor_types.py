@@ -139,3 +139,17 @@ def test_every_machine_type_representable_30_kw_to_1_1_mw(kind, power_kw, torque
         eta = m.efficiency(20e3 / wh, wh)     # 2 % of 1.1 MW: induction 0.83 (magnetising)
         assert (0.88 if kind == 'pm' else 0.80) < eta < 0.98
         assert (len(m.partial_k) == 7) == (machines > 1)
+
+
+def test_partial_mode_is_for_the_bev_chain_only():
+    from energy_models.motor import check_motor
+    values = {'vehicle.powertrain': 'hev_parallel', 'motor.partial_k': [0.0] * 7,
+              'motor.base_speed_radps': 300.0, 'motor.max_speed_radps': 1000.0}
+    with pytest.raises(ConfigError, match='bev only, not hev_parallel'):
+        check_motor(values)
+    check_motor(dict(values, **{'vehicle.powertrain': 'bev'}))
+    derived = generic.derived_values({'vehicle.powertrain': 'hev_parallel',
+                                      'motor.model': 'generic', 'motor.rated_power_w': 60e3,
+                                      'motor.k_m7': 200.0, 'motor.max_speed_radps': 1200.0,
+                                      'motor.machines': 2})
+    assert derived['motor.partial_k'] == [] and derived['motor.k_m0'] > 0
