@@ -81,10 +81,15 @@ def test_bev_validation_guard_every_bev_representable():
     assert [r['model'] for r, _ in excluded] == ['BOLT EV', 'BOLT EV']
     assert all('label-adjusted' in why for _, why in excluded)
     assert {r['split'] for r in rec} == {'training', 'held-out'}
-    assert s['both']['mean_abs'] < 0.067                # measured 6.32 % (was 41 %)
-    held = report.summary([r for r in rec if r['split'] == 'held-out'])
-    assert held['n'] == 47 and held['both']['mean_abs'] < 0.065    # measured 6.06 %
-    assert 0.025 < report.make_bound(rec) < s['both']['mean_abs']  # the spread is per make
+    assert s['both']['mean_abs'] < 0.039                # measured 3.66 % (6.32 % without
+    held = report.summary([r for r in rec if r['split'] == 'held-out'])   # machine types)
+    assert held['n'] == 47 and held['both']['mean_abs'] < 0.036    # measured 3.39 %
+    assert 0.02 < report.make_bound(rec) < s['both']['mean_abs']   # the spread is per make
+    by_type = {}
+    for r in rec:
+        by_type.setdefault(r['machine'], []).append(abs(r['udds_err']) + abs(r['hwfet_err']))
+    assert np.mean(by_type['eesm']) / 2 < 0.02                      # measured 0.92 %
+    assert {'pm', 'induction', 'pm + induction, sic', 'not in the table (pm)'} <= set(by_type)
     assert abs(s['udds']['mean']) < 0.03 and abs(s['hwfet']['mean']) < 0.03
     eff = np.median([r['hwfet_motor_eff'] for r in rec])
     assert 0.88 < eff < 0.93                            # was 0.63
