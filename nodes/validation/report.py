@@ -54,7 +54,7 @@ def epa_records(rows=None):
     """One record per gasoline vehicle of the EPA list (``split``: even rows trained on)."""
     def describe(i, row):
         return {'name': f"{row['make']} {row['model']}",
-                'class': row.get('vehicle_type', 'Car'),
+                'class': row.get('vehicle_type', 'Car'), 'make': row['make'].upper(),
                 'group': epa.KIND_LABEL[epa.gearbox_kind(row)], 'split': _split(i),
                 'detail': f"{row['displacement_l']} L, {row['rated_hp']} hp, "
                           f"{row['gears']} {row['transmission_code']}"}
@@ -205,6 +205,33 @@ def feature_bound(rows, records):
     return linear_bound(cols, [x for _, x in pairs])
 
 
+def neighbour_bound(rows, records):
+    """Held-out mean |error| left after copying the error of the nearest training vehicle.
+
+    Nearest in the standardised list columns (displacement, specific power, power/weight,
+    test weight, cylinders, N/V, gears, targets A, B and C): a model that knew everything
+    the columns say about a vehicle's family could do about this well. Returns (before,
+    after, share of neighbours of the same make).
+    """
+    pairs = [(r, x) for r, x in zip(rows, records) if 'udds_err' in x]
+    rs = [r for r, _ in pairs]
+    recs = [x for _, x in pairs]
+    kw_l = _column(rs, 'rated_hp') / _column(rs, 'displacement_l')
+    cols = [_column(rs, 'displacement_l'), kw_l, _column(rs, 'rated_hp') / _column(rs, 'etw_lb')]
+    cols += [_column(rs, k) for k in ('etw_lb', 'cylinders', 'nv_ratio', 'gears',
+                                      'target_a_lbf', 'target_b_lbf_per_mph',
+                                      'target_c_lbf_per_mph2')]
+    x = np.column_stack([_std(c) for c in cols])
+    err = np.array([[r['udds_err'], r['hwfet_err']] for r in recs])
+    train = np.array([r['split'] == 'training' for r in recs])
+    ti, hi = np.flatnonzero(train), np.flatnonzero(~train)
+    d2 = ((x[hi, None, :] - x[None, ti, :]) ** 2).sum(-1)
+    nn = ti[np.argmin(d2, axis=1)]
+    same = np.mean([recs[i]['make'] == recs[j]['make'] for i, j in zip(hi, nn)])
+    return (float(np.abs(err[hi]).mean()), float(np.abs(err[hi] - err[nn]).mean()),
+            float(same))
+
+
 def bev_feature_bound(rows, records):
     """:func:`linear_bound` of the BEV errors on the list's columns.
 
@@ -232,32 +259,73 @@ def subset_note(rows):
             '(MHEV) are kept, with stop-start.')
 
 
-def dyno_notes(results):
-    """Paragraph under the dynamometer tables: soak, idle and what limits r (1 s)."""
+def dyno_notes(results, gas=()):
+    """Paragraph under the dynamometer tables: soak, idle, meter spikes and r (1 s).
+
+    ``gas``: the EPA list records, for the list's own error on the same powertrain.
+    """
     idle_m = [r['idle_measured_cm3ps'] for r in results]
     idle_p = results[0]['idle_model_cm3ps']
     hot = next((r for r in results if r['test'] == '61811012'), results[0])
     _, model, meas = hot['series']
     sq = (model - meas) ** 2
     share = float(np.sort(sq)[-20:].sum() / sq.sum())
-    keep = np.ones(len(sq), dtype=bool)
-    keep[np.argsort(-sq)[:2]] = False
-    r_keep = float(np.corrcoef(model[keep], meas[keep])[0, 1])
+    spikes = sum(r['meter_spikes'] for r in results)
+    camry = [r for r in gas if 'udds_err' in r and 'CAMRY' in r['name'].upper()
+             and 'AWD' not in r['name'].upper() and r['detail'].startswith('2.487 L')]
+    if camry:
+        city = [100 * r['udds_err'] for r in camry]
+        hwy = [100 * r['hwfet_err'] for r in camry]
+        listed = (f'its {len(camry)} rows of the front-wheel-drive 2.5 L Camry come out '
+                  f'{-max(city):.0f} to {-min(city):.0f} % pessimistic in the city and '
+                  f'{-max(hwy):.0f} to {-min(hwy):.0f} % on the highway as well')
+    else:
+        listed = 'the list rows of the same powertrain are pessimistic as well'
     return ('The cold-start test runs the FTP: cold UDDS, a 10-minute soak with the engine '
             'switched off (the flow meter reads 0; the model\'s engine is off on standstills '
             f'of {dyno.SOAK_MIN_S:.0f} s or more) and a hot UDDS. Warm idle: median fuel flow '
             f'at standstill after the first 600 s, measured {min(idle_m):.3f}-'
             f'{max(idle_m):.3f} cm³/s, model {idle_p:.3f} cm³/s from the list-tuned friction, '
             f'{epa.VehicleConstants().aux_power_w:.0f} W of accessories and the idle speed of '
-            'the cylinder rule. The 1 s correlation of the hot UDDS is held down by a few '
-            f'seconds: its 20 largest squared differences carry {100 * share:.0f} % of their '
-            'sum; the two largest are a flow of 5.4 cm³/s measured in a deceleration '
-            f'(without those two seconds r = {r_keep:.2f}); fuel cut-off is also entered '
-            'about a second later than the model enters it. The totals follow the list: '
-            'its four rows of the front-wheel-drive 2.5 L Camry come out 9-12 % pessimistic '
-            'in the city and 8-11 % on the highway as well (an efficient engine among the '
-            'list\'s cars of its size and power); the compression ratio of its spec sheet '
-            'removes about half of it.')
+            f'the cylinder rule. The traces hold {spikes} isolated flow-meter spikes (one '
+            'second above 1 cm³/s between two zero readings, `dyno.meter_spikes`: 10.7 cm³/s '
+            'at 37 mph in a hot-UDDS deceleration); the correlations set them to zero, the '
+            f"totals keep them ({100 * hot['spike_fuel_l'] / hot['fuel_measured_l']:.1f} % "
+            'of the hot UDDS). With them the hot UDDS gives '
+            f"r (1 s) = {hot['r_1s_raw']:.2f}, without {hot['r_1s']:.2f}. What is left is "
+            f'spread over a few seconds (its 20 largest squared differences carry '
+            f'{100 * share:.0f} % of their sum): fuel cut-off entered about a second later '
+            'than the model enters it, and tip-ins and tip-outs at 11-24 m/s where the '
+            'measured flow leads or lags the model\'s by a second. The totals follow the '
+            f'list: {listed} (an efficient engine among the list\'s cars of its size and '
+            'power); its spec sheet removes most of it (above).')
+
+
+def spec_notes(listed, spec, cr_only):
+    """Paragraph under the spec-sheet table: each fact's share and the idle it gives."""
+    def errs(res):
+        return ' / '.join(f"{100 * r['error']:+.1f}" for r in res)
+    idle = [r['idle_measured_cm3ps'] for r in spec]
+    us06 = next((r for r in spec if r['test'] == '61811014'), spec[-1])
+    t, v_mph, _ = dyno.load_traces()[us06['test']]
+    _, model, meas = us06['series']
+    accel = np.diff(v_mph * dyno.MPH_MPS) / np.diff(t) > 0.3
+    dt = np.diff(t)
+    share = float(np.sum(((model - meas) * dt)[accel]) / np.sum((model - meas) * dt))
+    top = meas > np.percentile(meas, 90)
+    under = 1.0 - float(np.sum(model[top]) / np.sum(meas[top]))
+    return (f'Total fuel error per test ({" / ".join(r["test"] for r in listed)}): list '
+            f'columns alone {errs(listed)} %, with the compression ratio only '
+            f'{errs(cr_only)} %, with both {errs(spec)} %. The late intake closing saves '
+            'fuel where the engine is throttled (city, highway cruise) and nothing at the '
+            'open throttle. On US06 the seconds accelerating above 0.3 m/s² carry '
+            f'{100 * share:.0f} % of the shortfall (the 10 % of seconds of highest measured '
+            f'flow are {100 * under:.0f} % under: the real engine runs richer or faster '
+            'there than the map and shift schedule say). The same cut applied at idle gives '
+            f"{spec[0]['idle_model_cm3ps']:.3f} cm³/s against {min(idle):.3f}-"
+            f'{max(idle):.3f} measured, which the engine without the late closing matches: '
+            'the model cuts the pumping at idle too, and an affine map cannot leave idle out '
+            '(so the spec-sheet car idles low).')
 
 
 def plot_predicted_vs_measured(path, panels):
@@ -293,6 +361,9 @@ def page(plot_name=''):
     t0 = time.perf_counter()
     gas, ev = epa_records(), bev_records()
     dy = dyno.compare()
+    spec = dyno.compare(overrides=dyno.SPEC_SHEET)
+    cr_only = dyno.compare(overrides={'engine.compression_ratio':
+                                      dyno.SPEC_SHEET['engine.compression_ratio']})
     elapsed = time.perf_counter() - t0
     sg, se = summary(gas), summary(ev)
     held = [r for r in gas if r['split'] == 'held-out']
@@ -329,13 +400,21 @@ def page(plot_name=''):
               '**Worst 10** (largest |error| on either cycle)', '',
               worst_table(gas), '']
     fb = feature_bound(epa.load_rows(), gas)
+    nb = neighbour_bound(epa.load_rows(), gas)
     lines += ['**What the list\'s columns allow.** The best linear correction of the errors on '
               'every column the model uses (displacement, specific power, power/weight, test '
               'weight, cylinders, N/V, gears, turbo guess, targets A and C, transmission kind, '
               f'class), fitted in-sample, lowers the mean |error| only from {100 * fb[0]:.2f} '
               f'to {100 * fb[1]:.2f} %: the rest is technology the list does not name '
               '(stop-start, 48 V mild hybrids, converter and shift calibration, friction '
-              'reduction; the largest misses are makes, not sizes).', '']
+              'reduction; the largest misses are makes, not sizes). One factor per make '
+              f'(in-sample, not a model) would give {100 * make_bound(gas):.2f} %. Copying to '
+              'each held-out vehicle the error of its nearest training vehicle in those '
+              f'columns lowers the held-out mean |error| from {100 * nb[0]:.2f} to '
+              f'{100 * nb[1]:.2f} %, and {100 * nb[2]:.0f} % of those neighbours are of the '
+              'same make: the errors belong to vehicle families (other configurations of '
+              'the same car sit in the other half), not to a size, load or gearing trend a '
+              'physical term could follow.', '']
     not_rep = [r for r in gas + ev if 'error_text' in r]
     if not_rep:
         text = '; '.join(f"{r['name']} ({r['error_text']})" for r in not_rep)
@@ -391,8 +470,11 @@ def page(plot_name=''):
               '', 'The car of EPA list row 18-AV3A/1 built from its columns and driven on the '
               'measured dynamometer speed; fuel from the direct-injection flow meter.', '',
               dyno.report(dy), '',
-              'The same car with the one spec-sheet figure the list lacks, the compression '
-              'ratio of the A25A-FKS (13:1, `engine.compression_ratio`, (W4)):', '',
-              dyno.report(dyno.compare(overrides=dyno.SPEC_SHEET)), '',
-              dyno_notes(dy), '']
-    return '\n'.join(lines), {'gasoline': gas, 'bev': ev, 'dyno': dy}
+              'The same car with the two spec-sheet facts of its A25A-FKS engine the list '
+              'lacks: the compression ratio, 13:1 (`engine.compression_ratio`, (W4)), and '
+              'the late intake valve closing of its Atkinson-cycle part load '
+              '(`engine.atkinson: true`, (W5)):', '',
+              dyno.report(spec), '',
+              spec_notes(dy, spec, cr_only), '',
+              dyno_notes(dy, gas), '']
+    return '\n'.join(lines), {'gasoline': gas, 'bev': ev, 'dyno': dy, 'dyno_spec': spec}
