@@ -312,6 +312,7 @@ def test_installed_estimator_node_starts(workspace, how):
     file (``--ros-args --params-file share/vehicle_energy/config/bev_compact.yaml``).
     """
     import signal
+    import threading
     import time
     if not (REPO / 'nodes' / 'estimator_node.py').is_file():
         pytest.skip('nodes/estimator_node.py not written yet')
@@ -325,17 +326,31 @@ def test_installed_estimator_node_starts(workspace, how):
     proc = subprocess.Popen(['bash', '-c', f'. {setup} && exec {exe} {args}'],
                             cwd=workspace.parent, env=env, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    lines = []
+
+    def read_output():
+        for line in proc.stdout:
+            lines.append(line)
+
+    reader = threading.Thread(target=read_output, daemon=True)
+    reader.start()
     try:
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline and proc.poll() is None:
+        # interrupt only once the node has logged its start-up (a loaded machine can take
+        # several seconds to import), then check it is still running
+        deadline = time.monotonic() + 60.0
+        while (time.monotonic() < deadline and proc.poll() is None
+               and not any('bev' in line for line in list(lines))):
             time.sleep(0.1)
-        assert proc.poll() is None, f'exited {proc.returncode}:\n{proc.communicate()[0]}'
+        time.sleep(0.5)
+        assert proc.poll() is None, f'exited {proc.returncode}:\n{"".join(lines)}'
         proc.send_signal(signal.SIGINT)
-        out = proc.communicate(timeout=15)[0]
+        proc.wait(timeout=15)
+        reader.join(timeout=5)
+        out = ''.join(lines)
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.communicate()
+            proc.wait()
     assert proc.returncode in (0, -signal.SIGINT), f'exit {proc.returncode}:\n{out}'
     assert 'Traceback' not in out, out
     assert 'bev' in out, f'no start-up log naming the vehicle:\n{out}'
