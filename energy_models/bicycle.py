@@ -196,6 +196,9 @@ class Bicycle(Powertrain):
         super().__init__(cfg)
         self.cyclist = _cyclist.Cyclist.from_config(cfg)
         self._wbal_key = 'wbal_' + self.cyclist.wbal_model + '_j'
+        # the W′ balance models evaluated (outputs w_prime_balance_<model>_j, state
+        # wbal_<model>_j): the configured one; set to cyclist.WBAL_MODELS for all three
+        self.wbal_models = (self.cyclist.wbal_model,)
         self.crank_length_m = cfg['bicycle.crank_length_m']
         self.gear_ratios = chain_ratios(cfg['bicycle.chainrings_teeth'],
                                         cfg['bicycle.sprockets_teeth'])
@@ -209,7 +212,7 @@ class Bicycle(Powertrain):
 
     def initial_state(self):
         """Rested rider (configured initial fatigue), easiest gear, configured SoC if any."""
-        rider = self.cyclist.initial_state(self.cfg['cyclist.fatigue_init'])
+        rider = self._tracked(self.cyclist.initial_state(self.cfg['cyclist.fatigue_init']))
         soc = self.cfg['battery.soc_init'] if self.has_battery else float('nan')
         return self._with_rider(CyclistState(soc=soc, engine_on=False), rider)
 
@@ -218,24 +221,31 @@ class Bicycle(Powertrain):
         if not isinstance(state, CyclistState):
             state = CyclistState(**{f.name: getattr(state, f.name)
                                     for f in fields(PowertrainState)})
-        for k in _RIDER_KEYS[1:4]:
-            if not math.isfinite(rider[k]):
-                rider[k] = self.cyclist.w_prime_j
         chosen = rider[self._wbal_key]
+        if not math.isfinite(chosen):
+            chosen = rider[self._wbal_key] = self.cyclist.w_prime_j
         return state.evolve(w_prime_balance_j=chosen, **rider, **changes)
+
+    def _tracked(self, rider):
+        """``rider`` with NaN for the W′ balances not evaluated (not tracked)."""
+        for model in _cyclist.WBAL_MODELS:
+            if model not in self.wbal_models and model != self.cyclist.wbal_model:
+                rider['wbal_' + model + '_j'] = math.nan
+        return rider
 
     def _rider_state(self, state):
         if not isinstance(state, CyclistState):
             return self.cyclist.initial_state(self.cfg['cyclist.fatigue_init'])
         rider = state.rider()
         for k in _RIDER_KEYS[1:4]:
-            if not math.isfinite(rider[k]):
+            if not math.isfinite(rider[k]):      # not tracked so far: rested
                 rider[k] = self.cyclist.w_prime_j
         return rider
 
     def rest(self, state, duration_s):
         """State after a pause of ``duration_s`` at rest: the rider recovers (2.65)."""
-        return self._with_rider(state, self.cyclist.rest(self._rider_state(state), duration_s))
+        return self._with_rider(state, self.cyclist.rest(self._rider_state(state), duration_s,
+                                                         self.wbal_models))
 
     def gears(self, speed_mps, gear0):
         """(γ_t per interval, gear index per interval, last gear) of the cadence-seeking rule."""
@@ -275,7 +285,8 @@ class Bicycle(Powertrain):
         return p_c, omega, source
 
     def _rider_outputs(self, out, p_c, omega, dt, state):
-        rider, new = self.cyclist.evaluate(p_c, omega, dt, self._rider_state(state))
+        rider, new = self.cyclist.evaluate(p_c, omega, dt, self._rider_state(state),
+                                           self.wbal_models)
         out.update(rider)
         return new
 

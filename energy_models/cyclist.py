@@ -81,6 +81,7 @@ from .params import ConfigError, FLOAT, Param, STR
 
 RPM = 2.0 * math.pi / 60.0
 O2_ENERGY_JPL = 20.9e3
+WBAL_MODELS = ('differential', 'integral', 'bartram')    # W′ balance models
 
 PARAMETERS = (
     Param('cyclist.body_mass_kg', FLOAT, 75.0, 'kg', 25.0, 200.0,
@@ -315,18 +316,21 @@ class Cyclist:
     def pedal_force(self, p_c, omega_c):
         """Mean tangential pedal force F_c = P_c / (l_c ω_c) [N] (2.59); 0 when not pedalling."""
         xp = ops(p_c, omega_c)
-        p = xp.maximum(as_values(p_c, xp), 0.0)
-        w = as_values(omega_c, xp)
-        return xp.where(w > 0, p / (self.crank_length_m * xp.where(w > 0, w, 1.0)), 0.0)
+        return self._forces(xp.maximum(as_values(p_c, xp), 0.0), as_values(omega_c, xp), xp)[0]
 
     def force_equivalent_power(self, p_c, omega_c):
         """Π_c = F_c l_c ω_ref [W]: the pedal force as the power it gives at ω_ref."""
         xp = ops(p_c, omega_c)
-        p = xp.maximum(as_values(p_c, xp), 0.0)
+        return self._forces(xp.maximum(as_values(p_c, xp), 0.0), as_values(omega_c, xp), xp)[1]
+
+    def _forces(self, p, w, xp):
+        """(F_c [N] (2.59), Π_c [W]) for rider power p ≥ 0 and cadence w (values of ``xp``)."""
+        turning = w > 0
+        w_div = xp.where(turning, w, 1.0)
+        force = xp.where(turning, p / (self.crank_length_m * w_div), 0.0)
         if self.fatigue_basis == 'power':
-            return p
-        w = as_values(omega_c, xp)
-        return xp.where(w > 0, p * self.omega_ref / xp.where(w > 0, w, 1.0), p)
+            return force, p
+        return force, xp.where(turning, p * self.omega_ref / w_div, p)
 
     def fatigue_coefficients(self, pi_c, dt_s):
         """(a, b) of ξ⁺ = a ξ + b on each interval (exact solution of (2.65) in ξ_h)."""
@@ -342,19 +346,22 @@ class Cyclist:
         x = -xp.where(fat, k_fat, k_rec) * dt_s
         return xp.exp(x), xp.where(fat, -xp.expm1(x), 0.0)   # 1 - a without cancellation
 
-    def evaluate(self, p_c, omega_c, dt_s, state):
+    def evaluate(self, p_c, omega_c, dt_s, state, models=WBAL_MODELS):
         """Rider outputs on each interval and the rider state after the last one.
 
         ``state``: dict with fatigue, wbal_differential_j, wbal_integral_j, wbal_bartram_j,
-        sub_cp_work_j, sub_cp_time_s. Returns (outputs dict, new state dict). Arrays, or
-        floats for one interval.
+        sub_cp_work_j, sub_cp_time_s. ``models``: the W′ balance models to evaluate (of
+        :data:`WBAL_MODELS`; the configured ``wbal_model`` always is): each gives the output
+        ``w_prime_balance_<model>_j`` and its state ``wbal_<model>_j``; a model not evaluated
+        has NaN in the new state (not tracked). Returns (outputs dict, new state dict).
+        Arrays, or floats for one interval.
         """
         xp = ops(p_c, omega_c, dt_s)
         p = xp.maximum(as_values(p_c, xp), 0.0)
         w = as_values(omega_c, xp)
         dt = as_values(dt_s, xp)
         p_h = self.metabolic_power(p, w)
-        pi_c = self.force_equivalent_power(p, w)
+        force, pi_c = self._forces(p, w, xp)
         a, b = self.fatigue_coefficients(pi_c, dt)
         xi, xi_last = linear_recurrence(a, b, state['fatigue'])
         xi = xp.clip(xi, 0.0, 1.0)
@@ -362,34 +369,38 @@ class Cyclist:
         pi_max = self.p_max_w - xi * span          # F_c,max as power equivalent
         d_cp, work, time = running_dcp(p, dt, self.cp_w, state['sub_cp_work_j'],
                                        state['sub_cp_time_s'])
-        wb_d, last_d = wbal_differential(p, dt, self.cp_w, self.w_prime_j,
-                                         state['wbal_differential_j'])
-        wb_i, last_i = wbal_integral(p, dt, self.cp_w, self.w_prime_j, state['wbal_integral_j'],
-                                     tau_skiba(d_cp))
-        wb_b, last_b = wbal_integral(p, dt, self.cp_w, self.w_prime_j, state['wbal_bartram_j'],
-                                     tau_bartram(d_cp))
-        chosen = {'differential': wb_d, 'integral': wb_i, 'bartram': wb_b}[self.wbal_model]
-        f_scale = 1.0 / (self.crank_length_m * self.omega_ref)
+        new = dict(fatigue=min(max(xi_last, 0.0), 1.0), wbal_differential_j=math.nan,
+                   wbal_integral_j=math.nan, wbal_bartram_j=math.nan, sub_cp_work_j=work,
+                   sub_cp_time_s=time)
         out = dict(
             cyclist_power_w=p, cadence_radps=w, metabolic_power_w=p_h,
             gross_efficiency=xp.where(p_h > 0, p / p_h, 0.0),
             oxygen_uptake_lpmin=oxygen_uptake_lpmin(p_h, self.o2_energy_jpl),
-            pedal_force_n=self.pedal_force(p, w), fatigue=xi,
-            max_pedal_force_n=pi_max * f_scale,
-            exhausted=(pi_c > self.cp_w) & (pi_max <= pi_c),
-            w_prime_balance_j=chosen, w_prime_balance_differential_j=wb_d,
-            w_prime_balance_integral_j=wb_i, w_prime_balance_bartram_j=wb_b,
-            w_prime_depleted=chosen < 0.0)
-        new = dict(fatigue=min(max(xi_last, 0.0), 1.0), wbal_differential_j=last_d,
-                   wbal_integral_j=last_i, wbal_bartram_j=last_b, sub_cp_work_j=work,
-                   sub_cp_time_s=time)
+            pedal_force_n=force, fatigue=xi,
+            max_pedal_force_n=pi_max * (1.0 / (self.crank_length_m * self.omega_ref)),
+            exhausted=(pi_c > self.cp_w) & (pi_max <= pi_c))
+        chosen = None
+        for model in WBAL_MODELS:
+            if model != self.wbal_model and model not in models:
+                continue
+            key = 'wbal_' + model + '_j'
+            if model == 'differential':
+                wb, new[key] = wbal_differential(p, dt, self.cp_w, self.w_prime_j, state[key])
+            else:
+                tau = tau_skiba(d_cp) if model == 'integral' else tau_bartram(d_cp)
+                wb, new[key] = wbal_integral(p, dt, self.cp_w, self.w_prime_j, state[key], tau)
+            out['w_prime_balance_' + model + '_j'] = wb
+            if model == self.wbal_model:
+                chosen = wb
+        out.update(w_prime_balance_j=chosen, w_prime_depleted=chosen < 0.0)
         return out, new
 
-    def rest(self, state, duration_s):
+    def rest(self, state, duration_s, models=WBAL_MODELS):
         """Rider state after a pause of ``duration_s`` with P_c = 0, e.g. a stop in a ride."""
         if duration_s <= 0:
             return dict(state)
-        _, new = self.evaluate(np.zeros(1), np.zeros(1), np.array([float(duration_s)]), state)
+        _, new = self.evaluate(np.zeros(1), np.zeros(1), np.array([float(duration_s)]), state,
+                               models)
         new['sub_cp_work_j'], new['sub_cp_time_s'] = state['sub_cp_work_j'], state['sub_cp_time_s']
         return new
 

@@ -7,6 +7,7 @@ import pytest
 
 from energy_models import build_powertrain, ConfigError, OnlineEstimator, simulate
 from energy_models.bicycle import assist_fade, chain_ratios, CyclistState
+from energy_models.cyclist import WBAL_MODELS
 from energy_models.cycling_profile import (behaviour_power, grade_from_elevation,
                                            nominal_power, route_profile)
 from energy_models.estimator import EstimatorState
@@ -202,9 +203,52 @@ def test_power_meter_replaces_estimate(bike):
 # ----------------------------------------------------------------- batch = online
 
 
+@pytest.mark.parametrize('wbal', WBAL_MODELS)
+@pytest.mark.parametrize('recovery', ['skiba', 'constant'])
+def test_only_the_configured_wbal_model_runs_and_outputs_are_unchanged(wbal, recovery):
+    """The chain evaluates the configured W′ balance only; fatigue and W′bal as with all three.
+
+    Batch, online step and a rest; the other balances are neither output nor tracked (NaN
+    in the state).
+    """
+    cfg = load_config('ebike', overrides=[f'cyclist.wbal_model={wbal}',
+                                          f'cyclist.recovery_model={recovery}'])
+    few, every = build_powertrain(cfg), build_powertrain(cfg)
+    every.wbal_models = WBAL_MODELS
+    d, z = hilly_route(3000)
+    prof = route_profile(few, d, z)
+    t, v, a = prof['t_s'], prof['speed_mps'], prof['slope_rad']
+    meas = prof['cyclist_power_w'] * 1.4 + 80.0
+    r_few = simulate(few, t, v, a, measured={'cyclist_power_w': meas})
+    r_all = simulate(every, t, v, a, measured={'cyclist_power_w': meas})
+    chosen = r_all.outputs['w_prime_balance_j']
+    assert chosen.min() < 0.9 * chosen[0] and r_all.outputs['fatigue'].max() > 0.01
+    others = [m for m in WBAL_MODELS if m != wbal]
+    assert set(r_all.outputs) - set(r_few.outputs) == {f'w_prime_balance_{m}_j' for m in others}
+    for key, arr in r_few.outputs.items():
+        np.testing.assert_array_equal(arr, r_all.outputs[key], err_msg=key)
+    est = OnlineEstimator(few)
+    rows = [est.step(t[k], v[k], a[k], {'cyclist_power_w': meas[k]}).outputs
+            for k in range(len(t))][1:]
+    for key in ('fatigue', 'w_prime_balance_j', f'w_prime_balance_{wbal}_j', 'exhausted'):
+        np.testing.assert_allclose([row[key] for row in rows], r_all.outputs[key], rtol=1e-12,
+                                   atol=1e-9, err_msg=key)
+    ps = est.state.powertrain
+    assert ps.w_prime_balance_j == getattr(ps, f'wbal_{wbal}_j')
+    assert ps.fatigue == pytest.approx(r_all.state.fatigue, rel=1e-12)
+    for m in others:
+        assert math.isnan(getattr(r_few.state, f'wbal_{m}_j'))
+        assert math.isnan(getattr(ps, f'wbal_{m}_j'))
+        assert math.isfinite(getattr(r_all.state, f'wbal_{m}_j'))
+    rest_few, rest_all = few.rest(r_few.state, 90.0), every.rest(r_all.state, 90.0)
+    assert rest_few.fatigue == rest_all.fatigue < r_all.state.fatigue
+    assert rest_few.w_prime_balance_j == rest_all.w_prime_balance_j > chosen[-1]
+
+
 @pytest.mark.parametrize('name', ['bicycle', 'ebike'])
 def test_batch_equals_online_and_state_round_trip(name):
     pt = build_powertrain(load_config(name))
+    pt.wbal_models = WBAL_MODELS                   # every W′ balance model, not only the chosen
     d, z = hilly_route(6000)
     prof = route_profile(pt, d, z)
     t, v, a = prof['t_s'], prof['speed_mps'], prof['slope_rad']
