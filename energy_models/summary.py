@@ -74,34 +74,55 @@ def accumulate_one(run, x):
 
     The online step's running totals: each total gets this interval's value added (counts,
     sums; min/max of the extrema), bit for bit as :func:`add_totals` would. Returns ``run``.
+    Which totals an interval has depends only on its output names: that plan is looked up
+    by the names (the same for every interval of a powertrain).
     """
+    keys = tuple(x)
+    plan = _PLANS.get(keys)
+    if plan is None:
+        if len(_PLANS) > 64:
+            _PLANS.clear()
+        plan = _PLANS[keys] = _plan(keys)
+    energy, flags, extrema = plan
     dt = x['dt_s']
     wp = x['wheel_power_w'] * dt
-    energy = {}
-    for power, name in ENERGY_OF.items():
-        if power in x:
-            energy[name] = energy.get(name, 0.0) + x[power] * dt
     get = run.get
     for k, v in (('duration_s', dt), ('distance_m', x['speed_mps'] * dt), ('intervals', 1),
                  ('traction_energy_j', wp if wp > 0 else 0.0),
-                 ('braking_energy_j', wp if wp < 0 else 0.0), *energy.items()):
+                 ('braking_energy_j', wp if wp < 0 else 0.0)):
         old = get(k)
         run[k] = v if old is None else old + v
-    for flag in _COUNTED:
-        if flag in x:
-            old = get(flag)
-            v = 1 if x[flag] else 0
-            run[flag] = v if old is None else old + v
-    for key, lo, hi in _EXTREMA:
-        if key in x:
-            v = float(x[key])
-            old = get(lo)
-            run[lo] = v if old is None else min(old, v)
-            old = get(hi)
-            run[hi] = v if old is None else max(old, v)
+    for name, powers in energy:
+        v = 0.0
+        for power in powers:
+            v = v + x[power] * dt
+        old = get(name)
+        run[name] = v if old is None else old + v
+    for flag in flags:
+        old = get(flag)
+        v = 1 if x[flag] else 0
+        run[flag] = v if old is None else old + v
+    for key, lo, hi in extrema:
+        v = float(x[key])
+        old = get(lo)
+        run[lo] = v if old is None else min(old, v)
+        old = get(hi)
+        run[hi] = v if old is None else max(old, v)
     return run
 
 
+def _plan(keys):
+    """(energy totals with their powers, counted flags, extrema) present in ``keys``."""
+    energy = {}
+    for power, name in ENERGY_OF.items():
+        if power in keys:
+            energy.setdefault(name, []).append(power)
+    return (tuple((name, tuple(p)) for name, p in energy.items()),
+            tuple(f for f in _COUNTED if f in keys),
+            tuple(e for e in _EXTREMA if e[0] in keys))
+
+
+_PLANS = {}     # output names of an interval -> _plan
 _COUNTED = FLAG_COUNTS + EVENT_COUNTS
 _EXTREMA = tuple((key, key + '_min', key + '_max') for key in ('soc', 'fatigue'))
 
