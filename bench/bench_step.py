@@ -3,8 +3,8 @@
 For each powertrain configuration this measures, in a fresh process per measurement:
 
 * ``step``: CPU µs per ``OnlineEstimator.step`` call over the first ``--steps`` samples of
-  ``udds`` (the e-bike on the cycle scaled to 35 % speed), the whole loop timed with
-  ``time.process_time`` (so other processes on the machine do not count);
+  ``udds`` (the e-bike and the bicycle on the cycle scaled to 35 % speed), the whole loop
+  timed with ``time.process_time`` (so other processes on the machine do not count);
 * ``step_many(100)``: CPU µs per sample of ``step_many`` on consecutive 100-sample slices;
 * batch: CPU ms of ``simulate`` on the whole ``udds`` cycle (best of 5).
 
@@ -25,7 +25,7 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-CONFIGS = ('icev_compact', 'bev_compact', 'hev_parallel', 'hev_series', 'ebike')
+CONFIGS = ('icev_compact', 'bev_compact', 'hev_parallel', 'hev_series', 'ebike', 'bicycle')
 DEFAULT_OUT = os.path.join(HERE, 'results', 'step.json')
 QUICK_OUT = os.path.join(HERE, 'results', 'step_quick.json')     # keeps the full results
 
@@ -38,7 +38,7 @@ def child(tree, config, n_steps):
     from nodes.common.config import load_config
     from nodes.common.cycles import load_cycle
     _, t, v, s = load_cycle('udds')
-    if config == 'ebike':
+    if config in ('ebike', 'bicycle'):
         v = v * 0.35
     pt = build_powertrain(load_config(config))
     simulate(pt, t, v, s)                    # warm-up (and any compile or cache load)
