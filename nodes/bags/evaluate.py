@@ -123,29 +123,81 @@ class _Aligner:
 
 
 class _Decimator:
-    """Bounded copy of a long series for plotting: every ``stride``-th row."""
+    """Bounded copy of a long series for plotting that keeps the peaks of every column.
 
-    def __init__(self, max_points=20000):
-        self.max_points = max_points
-        self.stride = 1
+    Samples are grouped in blocks of ``stride`` consecutive rows, ``stride`` chosen from the
+    expected number of rows for about ``blocks`` blocks (several per pixel column of the
+    plot); of each block only its first and last rows and the rows where a plotted column has
+    its minimum or maximum are kept (M4, as :func:`nodes.common.plots.minmax_columns` does
+    per pixel column), so no extreme is lost. When more than ``max_rows`` rows are kept (more
+    samples than expected), the stride doubles until at most half of that remain: the kept
+    rows are reduced the same way (the extremes of a block are among those of its halves).
+    """
+
+    def __init__(self, expected_rows=None, blocks=4000, max_rows=120_000):
+        self.max_rows = max_rows
+        self.stride = max(1, int(expected_rows or 0) // blocks)
         self.seen = 0
-        self.data = {}
+        self.kept = 0
+        self.parts = []          # (sample indices, {column: values}) per chunk
+
+    @staticmethod
+    def _drawn(part):
+        return [v for k, v in part.items() if k not in ('t_s', 'dt_s')]
+
+    def _select_new(self, n, part):
+        """Rows of a new chunk (samples ``seen .. seen + n``) to keep: reshaped blocks."""
+        s = self.stride
+        pad = self.seen % s
+        nb = -(-(pad + n) // s)
+        base = np.arange(nb) * s - pad                  # first row of each block (may be < 0)
+        picks = [np.maximum(base, 0), np.minimum(base + s, n) - 1]
+        grid = np.empty(nb * s)
+        for v in self._drawn(part):
+            grid[:pad] = np.nan
+            grid[pad:pad + n] = v
+            grid[pad + n:] = np.nan
+            g = grid.reshape(nb, s)
+            nan = np.isnan(g)
+            picks.append(base + np.where(nan, np.inf, g).argmin(axis=1))
+            picks.append(base + np.where(nan, -np.inf, g).argmax(axis=1))
+        keep = np.unique(np.concatenate(picks))
+        return keep[(keep >= 0) & (keep < n)]
+
+    def _select(self, idx, part):
+        """Rows of already kept samples ``idx`` to keep for blocks of ``stride`` samples."""
+        from nodes.common.plots import run_extremes
+        block = idx // self.stride
+        starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
+        picks = [starts, np.r_[starts[1:], len(idx)] - 1]
+        picks += [run_extremes(starts, v) for v in self._drawn(part)]
+        return np.unique(np.concatenate(picks))
 
     def add(self, cols):
         n = len(cols['t_s'])
-        idx = np.arange(self.seen, self.seen + n)
-        pick = (idx % self.stride) == 0
-        for k in PLOT_KEYS:
-            if k in cols:
-                self.data.setdefault(k, []).append(np.asarray(cols[k])[pick])
+        if not n:
+            return
+        part = {k: np.asarray(cols[k], dtype=float) for k in PLOT_KEYS if k in cols}
+        keep = self._select_new(n, part) if self.stride > 1 else np.arange(n)
+        self.parts.append((self.seen + keep, {k: v[keep] for k, v in part.items()}))
         self.seen += n
-        if sum(len(a) for a in self.data.get('t_s', [])) > 2 * self.max_points:
-            for k, parts in self.data.items():
-                self.data[k] = [np.concatenate(parts)[::2]]
-            self.stride *= 2
+        self.kept += len(keep)
+        if self.kept > self.max_rows:
+            idx, part = self._joined()
+            while len(idx) > self.max_rows // 2:
+                self.stride *= 2
+                keep = self._select(idx, part)
+                idx, part = idx[keep], {k: v[keep] for k, v in part.items()}
+            self.parts, self.kept = [(idx, part)], len(idx)
+
+    def _joined(self):
+        keys = [k for k in PLOT_KEYS if any(k in p for _, p in self.parts)]
+        idx = np.concatenate([i for i, _ in self.parts])
+        return idx, {k: np.concatenate([p[k] if k in p else np.full(len(i), np.nan)
+                                        for i, p in self.parts]) for k in keys}
 
     def series(self):
-        return {k: np.concatenate(v) for k, v in self.data.items()}
+        return self._joined()[1] if self.parts else {}
 
 
 class _Keeper:
@@ -244,6 +296,27 @@ def _arrow_table(pa, names, arrays):
     return pa.Table.from_arrays(cols, names=list(names))
 
 
+EXACT_INT_TEXT = 2**31      # below it, integral doubles print as integers do (tested)
+
+
+def _integer_columns(pa, table, arrays):
+    """``table`` with the integral float columns of this chunk as int64, for the CSV only.
+
+    pyarrow prints an integral double below :data:`EXACT_INT_TEXT` in magnitude with the
+    same characters as the integer (``3.0`` -> ``3``), in half the time: flags, gears, modes
+    and all-zero columns; -0.0 (printed ``-0``), NaN and inf keep the float path. The CSV
+    bytes are those of the float table (tested); Parquet keeps float64.
+    """
+    cols = []
+    for col, a in zip(table.columns, arrays):
+        whole = np.all((a == np.trunc(a)) & (np.abs(a) < EXACT_INT_TEXT))
+        if whole and not np.signbit(a).any():
+            col = pa.Array.from_buffers(pa.int64(), len(a),
+                                        [None, pa.py_buffer(a.astype(np.int64))])
+        cols.append(col)
+    return pa.Table.from_arrays(cols, names=table.column_names)
+
+
 class TableSink(_WorkerSink):
     """Incremental CSV (and Parquet when pyarrow is importable) of the per-interval outputs."""
 
@@ -277,14 +350,16 @@ class TableSink(_WorkerSink):
             import pyarrow.csv as pcsv
             import pyarrow.parquet as pq
             table = _arrow_table(pa, self.columns, arrays)
-            if self._csv is None:
-                self._csv = pcsv.CSVWriter(str(self.csv_path), table.schema)
+            first = self._csv is None
+            if first:
+                self._csv = pa.OSFile(str(self.csv_path), 'wb')
                 if self.parquet:
                     # no dictionary pages: float columns rarely repeat, and trying costs
                     # 5x the time of the plain encoding (files come out smaller, too)
                     self._pq = pq.ParquetWriter(str(self.parquet_path), table.schema,
                                                 use_dictionary=False)
-            self._csv.write_table(table)
+            pcsv.write_csv(_integer_columns(pa, table, arrays), self._csv,
+                           pcsv.WriteOptions(include_header=first))
             if self._pq is not None:
                 self._pq.write_table(table)
         else:
@@ -591,13 +666,14 @@ class _Evaluator:
 
 
 def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_messages=200_000,
-                 progress=None, storage=None, table=True, bag_out=True, plot=True,
+                 progress=None, storage='mcap', table=True, bag_out=True, plot=True,
                  state=None, node_params=None, keep_outputs=False, sinks=()):
     """Evaluate ``powertrain`` over the bag at ``bag``; returns an :class:`EvalResult`.
 
     ``topic_map`` a :class:`nodes.bags.topics.TopicMap` (default: node topic names);
     ``out_dir`` (optional) receives ``outputs.csv``/``.parquet``, the output bag
-    ``outputs_bag/`` (``storage`` default: the input's) and ``evaluate.png`` (the CLI adds
+    ``outputs_bag/`` (``storage`` 'mcap', the default, as ROS 2 Jazzy's ``ros2 bag record``,
+    or 'sqlite3') and ``evaluate.png`` (the CLI adds
     ``summary.json``); ``table``/``bag_out``/``plot`` switch those off;
     ``progress`` True/False/None (None: a tqdm bar only when stderr is a terminal);
     ``node_params`` the ``node.*`` parameters of the vehicle file (input age limit, gap,
@@ -627,11 +703,11 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
                 ob = out_dir / 'outputs_bag'
                 if ob.exists():     # never delete what this run did not create
                     raise BagError(f'{ob} exists already: choose a new output directory')
-                st = storage or ('mcap' if any(p.suffix == '.mcap' for p in
-                                               bag_io.bag_paths(bag)) else 'sqlite3')
-                sinks.append(BagSink(ob, st, powertrain))
+                sinks.append(BagSink(ob, storage or 'mcap', powertrain))
             if plot:
-                decim = _Decimator()
+                # about one sample per speed message (CAN frames: found as they come)
+                decim = _Decimator(sum(c.msgcount for c, e, _ in used.values()
+                                       if e.signal == 'speed_mps'))
                 sinks.append(decim)
         keeper = _Keeper() if keep_outputs else None
         if keeper is not None:
