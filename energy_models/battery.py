@@ -106,10 +106,15 @@ def terminal_power(current_a, ocv_v, resistance_ohm):
     return ocv_v * current_a - resistance_ohm * current_a * current_a
 
 
-def _table(soc, xs, ys):
-    xp = ops(soc)
+def _table(soc, xs, ys, xp=None):
+    """ys(xs) at ``soc``: floats by :func:`~energy_models.ems_kernel.interp`, arrays by numpy.
+
+    ``xp``: the namespace of ``soc`` when the caller knows it already (skips :func:`ops`).
+    """
+    if xp is None:
+        xp = ops(soc)
     if xp is not np:
-        return xp.interp(soc, xs, ys)
+        return ys[0] if len(ys) == 1 else xp.interp(soc, xs, ys)
     if len(ys) == 1:
         return np.full(np.shape(soc), ys[0])
     return np.interp(soc, xs, ys)
@@ -154,23 +159,30 @@ class Battery:
         """Open-circuit voltage V_b0(ξ_b) [V]."""
         return _table(soc, self.ocv_soc, self.ocv_v)
 
-    def resistance(self, soc):
-        """Internal resistance R_b(ξ_b) [Ω] (0 for the efficiency and lossless models)."""
+    def resistance(self, soc, xp=None):
+        """Internal resistance R_b(ξ_b) [Ω] (0 for the efficiency and lossless models).
+
+        ``xp``: the namespace of ``soc`` when the caller has it (:func:`ops`).
+        """
+        if xp is None:
+            xp = ops(soc)
         if self.model != 'circuit':
-            return 0.0 if ops(soc) is not np else np.zeros(np.shape(soc))
-        return _table(soc, self.r_soc, self.r_ohm)
+            return 0.0 if xp is not np else np.zeros(np.shape(soc))
+        return _table(soc, self.r_soc, self.r_ohm, xp)
 
     def energy_capacity_j(self, soc=0.5):
         """Stored energy of a full battery ε_b = Q_b V_b0 [J] at the given SoC's voltage."""
         return float(self.capacity_c * self.ocv(soc))
 
-    def current_bounds(self, v0, r):
+    def current_bounds(self, v0, r, xp=None):
         """Admissible current range (I_min ≤ 0 charging, I_max ≥ 0 discharging) [A].
 
         Combines the maximum power transfer I ≤ V_b0/(2 R_b), current limits, terminal
-        voltage limits (V_b = V_b0 - R_b I) and terminal power limits. Arrays or floats.
+        voltage limits (V_b = V_b0 - R_b I) and terminal power limits. Arrays or floats
+        (``xp``: their namespace when the caller has it, :func:`ops`).
         """
-        xp = ops(v0, r)
+        if xp is None:
+            xp = ops(v0, r)
         inf = math.inf if xp is not np else np.full(np.shape(v0), np.inf)
         r_pos = r > 0               # divisions by 1 where R_b = 0: no warnings to silence
         r_div = xp.where(r_pos, r, 1.0)
@@ -238,9 +250,10 @@ class Battery:
         """
         xp = ops(terminal_power_w, soc)
         p_req = terminal_power_w if xp is not np else np.asarray(terminal_power_w, dtype=float)
-        v0 = self.ocv(soc)
-        r = self.resistance(soc)
-        i_lo, i_hi = self.current_bounds(v0, r)
+        fx = xp if xp is not np else None     # floats: the namespace is known (no ops())
+        v0 = _table(soc, self.ocv_soc, self.ocv_v, fx)
+        r = self.resistance(soc, fx)
+        i_lo, i_hi = self.current_bounds(v0, r, fx)
         if self.model == 'circuit':
             p_hi = terminal_power(i_hi, v0, r)
             p_lo = terminal_power(i_lo, v0, r)

@@ -82,6 +82,8 @@ from .params import ConfigError, FLOAT, Param, STR
 RPM = 2.0 * math.pi / 60.0
 O2_ENERGY_JPL = 20.9e3
 WBAL_MODELS = ('differential', 'integral', 'bartram')    # W′ balance models
+# (model, its state key, its output key), built once: the online step makes no strings
+_WBAL_KEYS = tuple((m, 'wbal_' + m + '_j', 'w_prime_balance_' + m + '_j') for m in WBAL_MODELS)
 
 PARAMETERS = (
     Param('cyclist.body_mass_kg', FLOAT, 75.0, 'kg', 25.0, 200.0,
@@ -380,16 +382,15 @@ class Cyclist:
             max_pedal_force_n=pi_max * (1.0 / (self.crank_length_m * self.omega_ref)),
             exhausted=(pi_c > self.cp_w) & (pi_max <= pi_c))
         chosen = None
-        for model in WBAL_MODELS:
+        for model, key, out_key in _WBAL_KEYS:
             if model != self.wbal_model and model not in models:
                 continue
-            key = 'wbal_' + model + '_j'
             if model == 'differential':
                 wb, new[key] = wbal_differential(p, dt, self.cp_w, self.w_prime_j, state[key])
             else:
                 tau = tau_skiba(d_cp) if model == 'integral' else tau_bartram(d_cp)
                 wb, new[key] = wbal_integral(p, dt, self.cp_w, self.w_prime_j, state[key], tau)
-            out['w_prime_balance_' + model + '_j'] = wb
+            out[out_key] = wb
             if model == self.wbal_model:
                 chosen = wb
         out.update(w_prime_balance_j=chosen, w_prime_depleted=chosen < 0.0)
