@@ -153,7 +153,8 @@ class OnlineEstimator:
                 f'stamp {t:.6f} s {"repeated" if dt == 0 else "out of order"} '
                 f'(last {st.last_t:.6f} s): sample rejected'), None
         st.last_t, st.last_v, st.last_slope = t, v, alpha
-        self._count(Status.OK)
+        counters = st.counters          # the common case: _count(Status.OK) inlined
+        counters['ok'] = counters.get('ok', 0) + 1
         return Status.OK, '', prev
 
     def _rest(self, gap_s):
@@ -172,11 +173,14 @@ class OnlineEstimator:
         Returns a :class:`StepResult`; outputs are the chain's values on the closed interval
         as floats. A non-finite slope is treated as 0 (the caller flags a missing slope).
         """
-        t, v = float(t_s), float(speed_mps)
-        alpha = float(slope_rad) if slope_rad is not None and math.isfinite(slope_rad) else 0.0
+        t = t_s if t_s.__class__ is float else float(t_s)
+        v = speed_mps if speed_mps.__class__ is float else float(speed_mps)
+        if slope_rad.__class__ is not float:
+            slope_rad = float(slope_rad) if slope_rad is not None else 0.0
+        alpha = slope_rad if math.isfinite(slope_rad) else 0.0
         status, msg, prev = self._admit(t, v, alpha)
-        if status != Status.OK:
-            if status == Status.TIME_JUMP:
+        if status is not Status.OK:     # _admit returns the members themselves
+            if status is Status.TIME_JUMP:
                 self._rest(prev)
             return StepResult(status, message=msg)
         st = self.state
