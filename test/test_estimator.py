@@ -225,3 +225,26 @@ def test_running_totals_accumulated_in_place_equal_add_totals(config):
         assert run[key] == x and type(run[key]) is type(x), key
     assert run['intervals'] == len(out['dt_s']) and run['braking_energy_j'] < 0
     assert config == 'icev_compact' or run['soc_min'] < run['soc_max']
+
+
+def test_running_totals_follow_the_output_names_of_each_interval():
+    """Intervals of two chains alternating (names change every call): each total stays right.
+
+    The compiled plan of the last names is reused only for the same names: an e-bike and a
+    hybrid interval in turn each get their own sums (fuel only in the hybrid's, metabolic
+    energy and fatigue extrema only in the e-bike's), equal to add_totals bit for bit.
+    """
+    from energy_models import summary as sm
+    t, v, s = cycle('udds')
+    outs = [simulate(powertrain(c), t, v * f, s).outputs
+            for c, f in (('ebike', 0.35), ('hev_parallel', 1.0))]
+    runs, wants = [{}, {}], [{}, {}]
+    for k in range(200):
+        for j, out in enumerate(outs):
+            x = {key: a[k].item() for key, a in out.items()}
+            wants[j] = sm.add_totals(wants[j], sm.totals_one(x))
+            sm.accumulate_one(runs[j], x)
+    for run, want in zip(runs, wants):
+        assert run == want and list(run) == list(want)
+    assert 'metabolic_energy_j' in runs[0] and 'fuel_energy_j' not in runs[0]
+    assert runs[1]['fuel_energy_j'] > 0 and 'fatigue_max' not in runs[1]
