@@ -185,6 +185,7 @@ class CyclistState(PowertrainState):
 
 _RIDER_KEYS = ('fatigue', 'wbal_differential_j', 'wbal_integral_j', 'wbal_bartram_j',
                'sub_cp_work_j', 'sub_cp_time_s')
+_WBAL_STATE_KEYS = _RIDER_KEYS[1:4]     # the W′ balances of the three models
 
 
 class Bicycle(Powertrain):
@@ -224,7 +225,8 @@ class Bicycle(Powertrain):
         chosen = rider[self._wbal_key]
         if not math.isfinite(chosen):
             chosen = rider[self._wbal_key] = self.cyclist.w_prime_j
-        return state.evolve(w_prime_balance_j=chosen, **rider, **changes)
+        changes['w_prime_balance_j'] = chosen
+        return state.evolve(rider, **changes)
 
     def _tracked(self, rider):
         """``rider`` with NaN for the W′ balances not evaluated (not tracked)."""
@@ -237,7 +239,7 @@ class Bicycle(Powertrain):
         if not isinstance(state, CyclistState):
             return self.cyclist.initial_state(self.cfg['cyclist.fatigue_init'])
         rider = state.rider()
-        for k in _RIDER_KEYS[1:4]:
+        for k in _WBAL_STATE_KEYS:
             if not math.isfinite(rider[k]):      # not tracked so far: rested
                 rider[k] = self.cyclist.w_prime_j
         return rider

@@ -39,15 +39,18 @@ class PowertrainState:
         """JSON-able dict."""
         return asdict(self)
 
-    def evolve(self, **changes):
+    def evolve(self, *parts, **changes):
         """A copy with ``changes`` applied (``dataclasses.replace`` without its per-call cost).
 
         The online estimator makes one new state per sample; ``replace`` re-runs the
         dataclass machinery (about 5 µs), a dict copy does the same for these plain fields.
+        ``parts``: dicts of field changes applied before ``changes`` (no merged keyword dict).
         """
         new = object.__new__(type(self))
         d = new.__dict__
         d.update(self.__dict__)
+        for part in parts:
+            d.update(part)
         d.update(changes)
         return new
 
