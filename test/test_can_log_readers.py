@@ -188,6 +188,74 @@ HAND_TRC_10 = """\
 """
 
 
+#: python-can CSV lines python-can accepts, in the forms its writer does not produce (each
+#: field odd in one way), between plain lines.
+HAND_CSV = """\
+timestamp,arbitration_id,extended,remote,error,dlc,data
+1700000000.5,0x123,0,0,0,8,AQIDBAUGBwg=
+1700000001,123,1,0,0,3,qrvM
+.25,0X7FF,0,0,0,2,ESI=
+17.,7ff,0,0,0,1,/w==
+1700000000.123456789,0x1,0,0,0,0,
+12345678901234567.5,0x2,0,0,0,1,AA==
+1e3,0x3,0,0,0,1,AA==
+ 5.5,0x10,0,0,0,1,AA==
+1.5,0x1FFFFFFF,1,0,0,8,AAAAAAAAAAA=
+2.5,0x123,0,1,0,4,
+2.75,0x123,0,1,0,4,AQIDBA==
+3.0,0x0,0,0,1,0,
+3.5,0x10,0,0,0,08,AQIDBAUGBwg=
+3.75,0x10,0,0,0,12,AQIDBAUGBwgJCgsM
+4.0,0x10,0,0,0, 8,AQID
+4.25,0x10,2,yes,0,3,AQID
+4.5,0x10,0,0,0,3,AQ ID
+4.6,0x10,0,0,0,3,AQID\r
+5.0,+0x10,0,0,0,3,AQID
+5.25,0x_10,0,0,0,3,AQID
+5.5,0xabcdef,1,0,0,2,q80=
+5.75,0x10,0,0,0,64,AAECAwQFBgcICQoLDA0ODxAREhMUFRYXGBkaGxwdHh8gISIjJCUmJygpKissLS4vMDEyMzQ1Njc4OTo7PD0+Pw==
+6.0,0x10,0,0,0,8,AQIDBAUGBwg=
+7.0,0x10,0,0,0,8,/w==
+7.5,0x10,0,0,0,8,AQI=
+"""
+
+#: python-can CSV lines its reader raises on (bad lines), each line number known.
+BAD_CSV_LINES = ['1.0,0x10,0,0,0,3,AQI', '1.0,0x10,0,0,0,3,AQ=D', '1.0,0xZZ,0,0,0,3,AQID',
+                 '1.0.0,0x10,0,0,0,3,AQID', '1.0,0x10,0,0,0,x,AQID', '1.0,0x10,0,0,0,3',
+                 '1.0,0x10,0,0,0,3,AQID,', 'abc,0x10,0,0,0,3,AQID', '1.0,0x,0,0,0,3,AQID',
+                 '1.0,0x10,0,0,0,,AQID']
+
+
+def test_csv_odd_fields_read_equal_to_python_can(tmp_path):
+    """Each field in a form python-can accepts but does not write, next to plain lines."""
+    path = tmp_path / 'hand.csv'
+    path.write_bytes(HAND_CSV.encode())
+    ref, _ = logs.python_can_frames(path)
+    assert len(ref) == HAND_CSV.count('\n') - 1
+    _assert_equal(path)
+
+
+def test_csv_lines_python_can_rejects_are_bad_lines(tmp_path):
+    """Every line python-can's CSV line logic raises on is counted with its number."""
+    from nodes.can import csvlog
+    good = '2.0,0x20,0,0,0,2,ESI='
+    lines = ['timestamp,arbitration_id,extended,remote,error,dlc,data']
+    for bad in BAD_CSV_LINES:
+        with pytest.raises(Exception):
+            csvlog.parse_line(bad)
+        lines += [good, bad]
+    lines.append(good)
+    path = tmp_path / 'bad.csv'
+    path.write_text('\n'.join(lines) + '\n')
+    report = LogReport()
+    frames, _ = logs.read_log_channels(path, report)
+    assert report.bad_lines == len(BAD_CSV_LINES)
+    assert [b['line'] for b in report.bad] == [3 + 2 * k for k in range(len(BAD_CSV_LINES))]
+    assert len(frames) == len(BAD_CSV_LINES) + 1
+    assert (frames.arbitration_id == 0x20).all() and (frames.dlc == 2).all()
+    np.testing.assert_array_equal(frames.data[:, :2], [[0x11, 0x22]] * len(frames))
+
+
 @pytest.mark.parametrize('name, text', [('hand.log', HAND_LOG), ('hand.asc', HAND_ASC),
                                         ('hand_dec.asc', HAND_ASC_DEC),
                                         ('hand_pm.asc', HAND_ASC_PM),

@@ -1,17 +1,20 @@
 """python-can CSV logs (``.csv``) with numpy, equal to python-can's ``CSVReader``.
 
 ``timestamp,arbitration_id,extended,remote,error,dlc,data`` with a header line (always
-skipped, as python-can does) and base64 data. Lines of regular layouts are parsed with numpy
-(base64 decoded through a table); every other line goes through python-can's own line logic;
-a line it fails on (wrong number of fields, bad number or base64) is a bad line.
+skipped, as python-can does) and base64 data. Every line of a block is split at the commas
+of the block, found once, and each field is parsed for all lines at once whatever their
+layout (:func:`_columns`: 64-bit words gathered at the field positions, base64 quads through
+a pair table); the few lines in other forms go to a token parser and then to python-can's
+own line logic; a line it fails on (wrong number of fields, bad number or base64) is a bad
+line.
 """
 import base64
 
 import numpy as np
 
-from nodes.can import fixedcols
+from nodes.can import fixedcols, swar
 from nodes.can import textscan as ts
-from nodes.can.textlog import blocks, concat_rows, fast_rows, merge, slow_lines
+from nodes.can.textlog import FastRows, blocks, concat_rows, fast_rows, merge, slow_lines
 
 _B64 = np.full(256, 255, dtype=np.uint8)
 for _i, _c in enumerate(b'ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/'):
@@ -28,51 +31,6 @@ def parse_line(text, index=None):
                        is_extended_id=(extended == '1'), is_error_frame=(error == '1'),
                        arbitration_id=int(arbitration_id, base=16), dlc=int(dlc),
                        data=base64.b64decode(data))
-
-
-def _group(g):
-    """One layout of CSV lines -> (FastRows, ok) or None."""
-    text = g.text
-    commas = [i for i, c in enumerate(text) if c == 44]
-    if len(commas) != 6:
-        return None
-    bounds = [0] + [c + 1 for c in commas]
-    ends = commas + [len(text)]
-    (a0, b0), (a1, b1), (a2, b2), (a3, b3), (a4, b4), (a5, b5), (a6, b6) = zip(bounds, ends)
-    if text[a1:a1 + 2].lower() == b'0x':
-        a1 += 2
-    if not 1 <= b1 - a1 <= 8 or b2 - a2 != 1 or b3 - a3 != 1 or b4 - a4 != 1 \
-            or not 1 <= b5 - a5 <= 2 or (b6 - a6) % 4 or b6 - a6 > _MAX_B64:
-        return None
-    m = g.mat
-    stamp, ok = g.digits(a0, b0)
-    ident, good = g.hex(a1, b1)
-    ok &= good
-    if text[a1 - 2:a1].lower() == b'0x':
-        ok &= (m[:, a1 - 2] == ord('0')) & ((m[:, a1 - 1] | 32) == ord('x'))
-    ext, remote, error = (m[:, a] == ord('1') for a in (a2, a3, a4))
-    dlc, good = g.digits(a5, b5)
-    ok &= good
-    width = b6 - a6
-    n = len(m)
-    if width:
-        six = np.take(_B64, m[:, a6:b6])
-        pad = (m[:, b6 - 1] == ord('=')).astype(np.int64)
-        pad += pad.astype(bool) & (m[:, b6 - 2] == ord('='))
-        six = np.where(np.arange(width) >= width - pad[:, None], 0, six)
-        ok &= ~fixedcols.row_any(six == 255) & ~((pad == 2) & (width == 0))
-        raw = _sextets_to_bytes(six.astype(np.uint8))
-        nbytes = np.where(remote, 0, raw.shape[1] - pad)   # can.Message drops remote data
-    else:
-        raw, nbytes = np.zeros((n, 0), np.uint8), np.zeros(n, np.int64)
-    keep = min(raw.shape[1], max(8, int(nbytes.max()) if n else 0))
-    out = np.zeros((n, max(8, keep)), dtype=np.uint8)
-    out[:, :keep] = np.where(np.arange(keep) < nbytes[:, None], raw[:, :keep], 0)
-    frame_dlc = np.where(nbytes > 0, np.minimum(nbytes, dlc), 0)
-    idx = np.flatnonzero(ok)
-    rows = fast_rows(g.rows[idx], stamp[idx], ident[idx], ext[idx], frame_dlc[idx], out[idx],
-                     is_error=error[idx], is_remote=remote[idx])
-    return rows, ok
 
 
 def _sextets_to_bytes(six):
@@ -144,25 +102,204 @@ def _tokens(lines):
     return rows, ok
 
 
+_U64 = np.uint64
+_ZEROS = _U64(0x3030303030303030)
+#: _LOW[j]: the low j bytes of a 64-bit word set (j = 0..8).
+_LOW = np.array([(1 << (8 * j)) - 1 for j in range(9)], dtype=_U64)
+_PAD = 16
+
+
+def _word_view(buf):
+    """uint64 of the 8 bytes from every position of ``buf`` (index + ``_PAD``), 0 outside."""
+    padded = np.zeros(len(buf) + 2 * _PAD, dtype=np.uint8)
+    padded[_PAD:_PAD + len(buf)] = buf
+    return np.ndarray((len(padded) - 7,), dtype='<u8', buffer=padded, strides=(1,))
+
+
+def _digits_before(words, end, count):
+    """Decimal value of the ``count`` (0..8) characters before ``end`` -> (uint64, ok)."""
+    low = _LOW[8 - count]
+    w = (words[end - 8 + _PAD] & ~low) | (_ZEROS & low)
+    return swar.dec_value(w), swar.dec_ok(w)
+
+
+def _columns(lines):
+    """CSV lines of any layout parsed field by field at their comma positions -> (rows, ok).
+
+    The commas of the block are found once; every field is read for all lines at once as
+    64-bit words gathered at its per-line position (the bytes outside the field replaced by
+    ``'0'``), so the Python work per block does not depend on how many layouts it holds.
+    A line is ok only where every field is in the plain form python-can writes (the
+    others go to :func:`_tokens` and the per-line parser).
+    """
+    buf, start, end = lines.buf, lines.start, lines.end
+    n = len(start)
+    commas = np.flatnonzero(buf == 44)
+    if len(commas) == 6 * n and n and (commas[0::6] > start).all() \
+            and (commas[5::6] < end).all():
+        c = commas.reshape(n, 6)
+        ok = np.ones(n, dtype=bool)
+    else:
+        first = np.searchsorted(commas, start)
+        ok = (np.searchsorted(commas, end) - first) == 6
+        idx = np.where(ok, first, 0)[:, None] + np.arange(6)
+        c = commas[np.minimum(idx, len(commas) - 1)] if len(commas) else \
+            np.zeros((n, 6), dtype=np.int64)
+        c = np.where(ok[:, None], c, start[:, None] + np.arange(1, 7))
+    c0, c1, c2, c3, c4, c5 = (np.ascontiguousarray(c[:, k]) for k in range(6))
+    words = _word_view(buf)
+    # timestamp D.F: integer digits before the dot (up to 16), fraction (up to 8) after it
+    dots = np.flatnonzero(buf == 46)
+    di = np.searchsorted(dots, start)
+    if len(dots):
+        d1 = dots[np.minimum(di, len(dots) - 1)]
+        d2 = dots[np.minimum(di + 1, len(dots) - 1)]
+        has = (di < len(dots)) & (d1 < c0)
+        ok &= ~(has & (di + 1 < len(dots)) & (d2 < c0))
+        dot = np.where(has, d1, c0)
+    else:
+        dot = c0
+    n_int = dot - start
+    n_frac = np.maximum(c0 - dot - 1, 0)
+    ok &= (n_int <= 16) & (n_frac <= 8) & (n_int + n_frac >= 1)
+    frac_w = int(n_frac[ok].max()) if ok.any() else 0
+    lo, good = _digits_before(words, dot, np.clip(n_int, 0, 8))
+    ok &= good
+    hi, good = _digits_before(words, dot - 8, np.clip(n_int - 8, 0, 8))
+    ok &= good
+    value = hi * _U64(10 ** 8) + lo
+    ok &= n_int + frac_w <= 18
+    if frac_w:
+        keep = _LOW[np.minimum(n_frac, 8)]
+        w = (words[dot + 1 + _PAD] & keep) | (_ZEROS & ~keep)
+        ok &= swar.dec_ok(w)
+        value = value * _U64(10 ** frac_w) + swar.dec_value(w) // _U64(10 ** (8 - frac_w))
+    if (value >= _U64(2 ** 53)).any():
+        stamp, good = ts.exact_quotient(value.astype(np.int64), frac_w)
+        ok &= good
+    else:
+        stamp = value.astype(np.float64) / 10.0 ** frac_w
+    # arbitration id: 1-8 hex digits, with or without 0x
+    low2 = words[c0 + 1 + _PAD] & _U64(0xFFFF)
+    has0x = ((low2 | _U64(0x2000)) == _U64(0x7830)) & (c1 - c0 - 1 > 2)
+    n_hex = c1 - c0 - 1 - 2 * has0x
+    ok &= (n_hex >= 1) & (n_hex <= 8)
+    low = _LOW[8 - np.clip(n_hex, 0, 8)]
+    w = (words[c1 - 8 + _PAD] & ~low) | (_ZEROS & low)
+    d, good = fixedcols.hex_digits(w.view(np.uint8).reshape(n, 8))
+    ok &= good
+    ident = _hex_value(d.view('<u8').ravel())
+    # flags: '1' or anything else (python-can compares with '1')
+    ext, remote, error = ((b - a == 2) & (buf[np.minimum(a + 1, len(buf) - 1)] == 49)
+                          for a, b in ((c1, c2), (c2, c3), (c3, c4)))
+    n_dlc = c5 - c4 - 1
+    ok &= (n_dlc >= 1) & (n_dlc <= 2)
+    dlc, good = _digits_before(words, c5, np.clip(n_dlc, 0, 2))
+    ok &= good
+    dlc = dlc.astype(np.int64)
+    # data: base64, decoded through the table
+    b64_len = np.where(ok, end - c5 - 1, 0)
+    ok &= (b64_len <= _MAX_B64)
+    b64_len = np.where(ok, b64_len, 0)
+    width = max(4, -(-int(b64_len.max() if n else 0) // 4) * 4)
+    raw, nbytes, good = _b64_fields(buf, c5 + 1, b64_len, width)
+    ok &= good
+    nbytes = np.where(remote, 0, nbytes)                   # can.Message drops remote data
+    keep = min(raw.shape[1], max(8, int(nbytes[ok].max()) if ok.any() else 8))
+    out = np.zeros((n, max(8, keep)), dtype=np.uint8)
+    out[:, :keep] = np.where(np.arange(keep) < nbytes[:, None], raw[:, :keep], 0)
+    frame_dlc = np.where(nbytes > 0, np.minimum(nbytes, dlc), 0)
+    if ok.all():
+        sel = np.arange(n)
+        rows = fast_rows(sel, stamp, ident, ext, frame_dlc, out, is_error=error,
+                         is_remote=remote)
+    else:
+        sel = np.flatnonzero(ok)
+        rows = fast_rows(sel, stamp[sel], ident[sel], ext[sel], frame_dlc[sel], out[sel],
+                         is_error=error[sel], is_remote=remote[sel])
+    return rows, ok
+
+
+def _pair_table():
+    """uint16[65536]: two base64 characters (little-endian) -> 12-bit value and flags.
+
+    Flags: ``_BAD`` a character outside the alphabet (or ``=`` first), ``_EQ`` the second is
+    ``=``, ``_EQEQ`` both are ``=`` (the padding of a last quad).
+    """
+    six = _B64.astype(np.uint16)
+    first, second = six[np.arange(65536) & 255], six[np.arange(65536) >> 8]
+    eq1 = (np.arange(65536) >> 8) == 61
+    eq0 = (np.arange(65536) & 255) == 61
+    table = ((first & 63) << 6) | (second & 63)
+    table[(first == 255) | (second == 255)] |= _BAD
+    table[(first != 255) & eq1] = ((first[(first != 255) & eq1] & 63) << 6) | _EQ
+    table[eq0 & eq1] = _EQEQ
+    return table.astype(np.uint16)
+
+
+_BAD, _EQ, _EQEQ = 0x1000, 0x2000, 0x4000
+_PAIRS = _pair_table()
+
+
+def _b64_fields(buf, start, length, width):
+    """Base64 fields at ``start`` of ``length`` (<= width) bytes -> (bytes, nbytes, ok).
+
+    Each quad of characters is one 32-bit word gathered at its position; its two character
+    pairs are looked up in a 65 536-entry table (12 bits each), so a quad gives its three
+    bytes in a few word operations. ``=`` is accepted only as the padding of the last quad,
+    as ``base64.b64decode`` needs; other odd fields are not ok (left to python-can's code).
+    """
+    n, quads = len(start), width // 4
+    padded = np.zeros(len(buf) + 8, dtype=np.uint8)
+    padded[:len(buf)] = buf
+    view = np.ndarray((len(padded) - 3,), dtype='<u4', buffer=padded, strides=(1,))
+    at = np.minimum(start, len(buf))[:, None] + 4 * np.arange(quads)
+    q = view[np.minimum(at, len(view) - 1)]
+    nq = length // 4
+    active = np.arange(quads) < nq[:, None]
+    lo = np.where(active, np.take(_PAIRS, q & 0xFFFF), 0)
+    hi = np.where(active, np.take(_PAIRS, q >> 16), 0)
+    last = np.arange(n) * quads + np.maximum(nq - 1, 0)
+    tail = np.where(nq > 0, hi.ravel()[last], 0)
+    pad = ((tail & _EQ) != 0) + 2 * ((tail & _EQEQ) != 0)
+    flags = hi & (_BAD | _EQ | _EQEQ)
+    flags.ravel()[last] &= _BAD
+    ok = (length % 4 == 0) & ~fixedcols.row_any((lo & (_BAD | _EQ | _EQEQ)) | flags != 0)
+    value = ((lo & 0xFFF).astype(np.uint32) << 12 | (hi & 0xFFF)) << 8
+    raw = value.byteswap().view(np.uint8).reshape(n, quads, 4)[:, :, :3].reshape(n, -1)
+    return raw, 3 * nq - pad, ok
+
+
+def _hex_value(v):
+    """uint64 words of 8 hex digit values (first most significant) -> the numbers."""
+    v = (v * _U64(16) + (v >> _U64(8))) & _U64(0x00FF00FF00FF00FF)
+    v = (v * _U64(256) + (v >> _U64(16))) & _U64(0x0000FFFF0000FFFF)
+    return (v * _U64(65536) + (v >> _U64(32))) & _U64(0xFFFFFFFF)
+
+
 def read_blocks(data, report):
     """Yield :class:`~nodes.can.textlog.Block` of a python-can CSV log given as bytes."""
     report.format, report.variant = 'csv', 'python-can CSV'
     for first, lines in blocks(data):
         skip = 1 if first == 0 else 0
-        ok = np.zeros(len(lines), dtype=bool)
-        parts = []
-        for g in fixedcols.groups_from(lines, skip):
-            got = _group(g)
-            if got is not None:
-                parts.append(got[0])
-                ok[g.rows[got[1]]] = True
+        rows, ok = _columns(lines)
+        parts = [rows]
+        if skip:
+            ok[:skip] = True
+            if len(rows.line) and rows.line[0] < skip:
+                parts = [_drop_head(rows, skip)]
         rest = np.flatnonzero(~ok)
-        rest = rest[rest >= skip]
         if len(rest):
-            rows, good = _tokens(lines.subset(rest))
-            rows.line = rest[rows.line]
-            parts.append(rows)
+            sub, good = _tokens(lines.subset(rest))
+            sub.line = rest[sub.line]
+            parts.append(sub)
             ok[rest[good]] = True
         slow_idx = np.flatnonzero(~ok)
-        slow = slow_lines(lines, slow_idx[slow_idx >= skip], parse_line, report, first)
+        slow = slow_lines(lines, slow_idx, parse_line, report, first)
         yield merge(concat_rows(parts), slow)
+
+
+def _drop_head(rows, skip):
+    """The rows of lines from ``skip`` on (the header line parses when its fields are numbers)."""
+    keep = rows.line >= skip
+    return FastRows(**{f: getattr(rows, f)[keep] for f in FastRows.__dataclass_fields__})
