@@ -202,7 +202,7 @@ def _columns(lines):
     ok &= (b64_len <= _MAX_B64)
     b64_len = np.where(ok, b64_len, 0)
     width = max(4, -(-int(b64_len.max() if n else 0) // 4) * 4)
-    raw, nbytes, good = _b64_fields(buf, c5 + 1, b64_len, width)
+    raw, nbytes, good = _b64_fields(buf, c5 + 1, b64_len, width, words)
     ok &= good
     nbytes = np.where(remote, 0, nbytes)                   # can.Message drops remote data
     keep = min(raw.shape[1], max(8, int(nbytes[ok].max()) if ok.any() else 8))
@@ -241,7 +241,7 @@ _BAD, _EQ, _EQEQ = 0x1000, 0x2000, 0x4000
 _PAIRS = _pair_table()
 
 
-def _b64_fields(buf, start, length, width):
+def _b64_fields(buf, start, length, width, words=None):
     """Base64 fields at ``start`` of ``length`` (<= width) bytes -> (bytes, nbytes, ok).
 
     Each quad of characters is one 32-bit word gathered at its position; its two character
@@ -250,24 +250,27 @@ def _b64_fields(buf, start, length, width):
     as ``base64.b64decode`` needs; other odd fields are not ok (left to python-can's code).
     """
     n, quads = len(start), width // 4
-    padded = np.zeros(len(buf) + 8, dtype=np.uint8)
-    padded[:len(buf)] = buf
-    view = np.ndarray((len(padded) - 3,), dtype='<u4', buffer=padded, strides=(1,))
-    at = np.minimum(start, len(buf))[:, None] + 4 * np.arange(quads)
-    q = view[np.minimum(at, len(view) - 1)]
+    words = _word_view(buf) if words is None else words
     nq = length // 4
-    active = np.arange(quads) < nq[:, None]
-    lo = np.where(active, np.take(_PAIRS, q & 0xFFFF), 0)
-    hi = np.where(active, np.take(_PAIRS, q >> 16), 0)
-    last = np.arange(n) * quads + np.maximum(nq - 1, 0)
-    tail = np.where(nq > 0, hi.ravel()[last], 0)
-    pad = ((tail & _EQ) != 0) + 2 * ((tail & _EQEQ) != 0)
-    flags = hi & (_BAD | _EQ | _EQEQ)
-    flags.ravel()[last] &= _BAD
-    ok = (length % 4 == 0) & ~fixedcols.row_any((lo & (_BAD | _EQ | _EQEQ)) | flags != 0)
-    value = ((lo & 0xFFF).astype(np.uint32) << 12 | (hi & 0xFFF)) << 8
-    raw = value.byteswap().view(np.uint8).reshape(n, quads, 4)[:, :, :3].reshape(n, -1)
-    return raw, 3 * nq - pad, ok
+    raw = np.empty((n, quads, 3), dtype=np.uint8)
+    bad = length % 4 != 0
+    pad = np.zeros(n, dtype=np.int64)
+    for k in range(quads):
+        q = words[np.minimum(start + 4 * k, len(buf)) + _PAD]
+        lo = np.take(_PAIRS, (q & _U64(0xFFFF)).astype(np.uint16))
+        hi = np.take(_PAIRS, ((q >> _U64(16)) & _U64(0xFFFF)).astype(np.uint16))
+        last = nq == k + 1
+        flags = (lo | np.where(last, hi & _BAD, hi)) & (_BAD | _EQ | _EQEQ)
+        bad |= (nq > k) & (flags != 0)
+        pad += last & ((hi & _EQ) != 0)
+        pad += 2 * (last & ((hi & _EQEQ) != 0))
+        value = (lo & 0xFFF).astype(np.uint32) << 12 | (hi & 0xFFF)
+        raw[:, k, 0] = value >> 16
+        raw[:, k, 1] = value >> 8
+        raw[:, k, 2] = value
+    raw = raw.reshape(n, -1)
+    raw[np.arange(3 * quads) >= (3 * nq)[:, None]] = 0
+    return raw, 3 * nq - pad, ~bad
 
 
 def _hex_value(v):
