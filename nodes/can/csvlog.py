@@ -12,7 +12,8 @@ import base64
 
 import numpy as np
 
-from nodes.can import fixedcols, swar
+from nodes.can import fixedcols
+from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.textlog import FastRows, blocks, concat_rows, fast_rows, merge, slow_lines
 
@@ -103,24 +104,7 @@ def _tokens(lines):
 
 
 _U64 = np.uint64
-_ZEROS = _U64(0x3030303030303030)
-#: _LOW[j]: the low j bytes of a 64-bit word set (j = 0..8).
-_LOW = np.array([(1 << (8 * j)) - 1 for j in range(9)], dtype=_U64)
-_PAD = 16
-
-
-def _word_view(buf):
-    """uint64 of the 8 bytes from every position of ``buf`` (index + ``_PAD``), 0 outside."""
-    padded = np.zeros(len(buf) + 2 * _PAD, dtype=np.uint8)
-    padded[_PAD:_PAD + len(buf)] = buf
-    return np.ndarray((len(padded) - 7,), dtype='<u8', buffer=padded, strides=(1,))
-
-
-def _digits_before(words, end, count):
-    """Decimal value of the ``count`` (0..8) characters before ``end`` -> (uint64, ok)."""
-    low = _LOW[8 - count]
-    w = (words[end - 8 + _PAD] & ~low) | (_ZEROS & low)
-    return swar.dec_value(w), swar.dec_ok(w)
+_PAD = wc.PAD
 
 
 def _columns(lines):
@@ -147,54 +131,21 @@ def _columns(lines):
             np.zeros((n, 6), dtype=np.int64)
         c = np.where(ok[:, None], c, start[:, None] + np.arange(1, 7))
     c0, c1, c2, c3, c4, c5 = (np.ascontiguousarray(c[:, k]) for k in range(6))
-    words = _word_view(buf)
-    # timestamp D.F: integer digits before the dot (up to 16), fraction (up to 8) after it
-    dots = np.flatnonzero(buf == 46)
-    di = np.searchsorted(dots, start)
-    if len(dots):
-        d1 = dots[np.minimum(di, len(dots) - 1)]
-        d2 = dots[np.minimum(di + 1, len(dots) - 1)]
-        has = (di < len(dots)) & (d1 < c0)
-        ok &= ~(has & (di + 1 < len(dots)) & (d2 < c0))
-        dot = np.where(has, d1, c0)
-    else:
-        dot = c0
-    n_int = dot - start
-    n_frac = np.maximum(c0 - dot - 1, 0)
-    ok &= (n_int <= 16) & (n_frac <= 8) & (n_int + n_frac >= 1)
-    frac_w = int(n_frac[ok].max()) if ok.any() else 0
-    lo, good = _digits_before(words, dot, np.clip(n_int, 0, 8))
-    ok &= good
-    hi, good = _digits_before(words, dot - 8, np.clip(n_int - 8, 0, 8))
-    ok &= good
-    value = hi * _U64(10 ** 8) + lo
-    ok &= n_int + frac_w <= 18
-    if frac_w:
-        keep = _LOW[np.minimum(n_frac, 8)]
-        w = (words[dot + 1 + _PAD] & keep) | (_ZEROS & ~keep)
-        ok &= swar.dec_ok(w)
-        value = value * _U64(10 ** frac_w) + swar.dec_value(w) // _U64(10 ** (8 - frac_w))
-    if (value >= _U64(2 ** 53)).any():
-        stamp, good = ts.exact_quotient(value.astype(np.int64), frac_w)
-        ok &= good
-    else:
-        stamp = value.astype(np.float64) / 10.0 ** frac_w
+    words = wc.word_view(buf)
+    stamp, ok = wc.decimal(buf, words, start, c0, ok)
     # arbitration id: 1-8 hex digits, with or without 0x
     low2 = words[c0 + 1 + _PAD] & _U64(0xFFFF)
     has0x = ((low2 | _U64(0x2000)) == _U64(0x7830)) & (c1 - c0 - 1 > 2)
     n_hex = c1 - c0 - 1 - 2 * has0x
     ok &= (n_hex >= 1) & (n_hex <= 8)
-    low = _LOW[8 - np.clip(n_hex, 0, 8)]
-    w = (words[c1 - 8 + _PAD] & ~low) | (_ZEROS & low)
-    d, good = fixedcols.hex_digits(w.view(np.uint8).reshape(n, 8))
+    ident, good = wc.hex_before(words, c1, n_hex)
     ok &= good
-    ident = _hex_value(d.view('<u8').ravel())
     # flags: '1' or anything else (python-can compares with '1')
     ext, remote, error = ((b - a == 2) & (buf[np.minimum(a + 1, len(buf) - 1)] == 49)
                           for a, b in ((c1, c2), (c2, c3), (c3, c4)))
     n_dlc = c5 - c4 - 1
     ok &= (n_dlc >= 1) & (n_dlc <= 2)
-    dlc, good = _digits_before(words, c5, np.clip(n_dlc, 0, 2))
+    dlc, good = wc.digits_before(words, c5, np.clip(n_dlc, 0, 2))
     ok &= good
     dlc = dlc.astype(np.int64)
     # data: base64, decoded through the table
@@ -250,7 +201,7 @@ def _b64_fields(buf, start, length, width, words=None):
     as ``base64.b64decode`` needs; other odd fields are not ok (left to python-can's code).
     """
     n, quads = len(start), width // 4
-    words = _word_view(buf) if words is None else words
+    words = wc.word_view(buf) if words is None else words
     nq = length // 4
     raw = np.empty((n, quads, 3), dtype=np.uint8)
     bad = length % 4 != 0
@@ -271,13 +222,6 @@ def _b64_fields(buf, start, length, width, words=None):
     raw = raw.reshape(n, -1)
     raw[np.arange(3 * quads) >= (3 * nq)[:, None]] = 0
     return raw, 3 * nq - pad, ~bad
-
-
-def _hex_value(v):
-    """uint64 words of 8 hex digit values (first most significant) -> the numbers."""
-    v = (v * _U64(16) + (v >> _U64(8))) & _U64(0x00FF00FF00FF00FF)
-    v = (v * _U64(256) + (v >> _U64(16))) & _U64(0x0000FFFF0000FFFF)
-    return (v * _U64(65536) + (v >> _U64(32))) & _U64(0xFFFFFFFF)
 
 
 def read_blocks(data, report):

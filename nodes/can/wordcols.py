@@ -1,0 +1,89 @@
+"""Fields of text lines read at their per-line positions as 64-bit words.
+
+When the fields of a block's lines are found by their separators (commas, blanks) rather
+than by fixed columns, each field of every line is read with one gather of the 8 bytes
+ending at (or starting at) its per-line position from :func:`word_view`; the bytes outside
+the field are replaced by ``'0'`` and the field's value is computed for all lines at once
+with the steps of :mod:`nodes.can.swar`. The Python work per block then does not depend on
+how many layouts (field widths) its lines have.
+"""
+import numpy as np
+
+from nodes.can import fixedcols, swar
+from nodes.can.textscan import exact_quotient
+
+_U64 = np.uint64
+_ZEROS = _U64(0x3030303030303030)
+#: _LOW[j]: the low j bytes of a 64-bit word set (j = 0..8).
+_LOW = np.array([(1 << (8 * j)) - 1 for j in range(9)], dtype=_U64)
+#: Zero bytes before and after the buffer in :func:`word_view` (index = position + PAD).
+PAD = 16
+
+
+def word_view(buf):
+    """uint64 of the 8 bytes from every position of ``buf`` (index + ``PAD``), 0 outside."""
+    padded = np.zeros(len(buf) + 2 * PAD, dtype=np.uint8)
+    padded[PAD:PAD + len(buf)] = buf
+    return np.ndarray((len(padded) - 7,), dtype='<u8', buffer=padded, strides=(1,))
+
+
+def _before(words, end, count):
+    """The ``count`` (0..8) bytes before ``end`` at the top of a word, ``'0'`` below them."""
+    low = _LOW[8 - np.clip(count, 0, 8)]
+    return (words[end - 8 + PAD] & ~low) | (_ZEROS & low)
+
+
+def digits_before(words, end, count):
+    """Decimal value of the ``count`` (0..8) characters before ``end`` -> (uint64, ok)."""
+    w = _before(words, end, count)
+    return swar.dec_value(w), swar.dec_ok(w)
+
+
+def hex_before(words, end, count):
+    """Value of the ``count`` (0..8) hex digits before ``end`` -> (uint64, ok)."""
+    w = _before(words, end, count)
+    d, ok = fixedcols.hex_digits(w.view(np.uint8).reshape(len(w), 8))
+    v = d.view('<u8').ravel()
+    v = (v * _U64(16) + (v >> _U64(8))) & _U64(0x00FF00FF00FF00FF)
+    v = (v * _U64(256) + (v >> _U64(16))) & _U64(0x0000FFFF0000FFFF)
+    return (v * _U64(65536) + (v >> _U64(32))) & _U64(0xFFFFFFFF), ok
+
+
+def decimal(buf, words, start, end, ok):
+    """Unsigned decimals ``D``, ``D.F``, ``.F``, ``D.`` in ``[start, end)`` -> (float64, ok).
+
+    Equal to ``float(text)`` where ok: up to 16 integer and 8 fraction digits, 18 in all
+    (the fraction aligned to the most fraction digits of the ok rows, so the exact integer
+    ``DF`` divided by the power of ten rounds as ``float()``). ``ok`` (the rows to consider)
+    is not changed.
+    """
+    dots = np.flatnonzero(buf == 46)
+    ok = ok.copy()
+    if len(dots):
+        di = np.searchsorted(dots, start)
+        d1 = dots[np.minimum(di, len(dots) - 1)]
+        d2 = dots[np.minimum(di + 1, len(dots) - 1)]
+        has = (di < len(dots)) & (d1 < end) & (d1 >= start)
+        ok &= ~(has & (di + 1 < len(dots)) & (d2 < end))
+        dot = np.where(has, d1, end)
+    else:
+        dot = end
+    n_int = dot - start
+    n_frac = np.maximum(end - dot - 1, 0)
+    ok &= (n_int <= 16) & (n_frac <= 8) & (n_int + n_frac >= 1)
+    frac_w = int(n_frac[ok].max()) if ok.any() else 0
+    lo, good = digits_before(words, dot, n_int)
+    ok &= good
+    hi, good = digits_before(words, dot - 8, n_int - 8)
+    ok &= good
+    value = hi * _U64(10 ** 8) + lo
+    ok &= n_int + frac_w <= 18
+    if frac_w:
+        keep = _LOW[np.minimum(n_frac, 8)]
+        w = (words[dot + 1 + PAD] & keep) | (_ZEROS & ~keep)
+        ok &= swar.dec_ok(w)
+        value = value * _U64(10 ** frac_w) + swar.dec_value(w) // _U64(10 ** (8 - frac_w))
+    if (value[ok] >= _U64(2 ** 53)).any():
+        out, good = exact_quotient(value.astype(np.int64), frac_w)
+        return out, ok & good
+    return value.astype(np.float64) / 10.0 ** frac_w, ok
