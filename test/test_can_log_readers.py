@@ -732,3 +732,45 @@ def test_sixteen_digit_timestamps_equal_float_across_two_to_the_53(tmp_path, low
     frames = logs.read_log(path, report=report)
     assert report.per_line == 0 and report.bad_lines == 0
     assert frames.timestamp.tolist() == [float(t) for t in texts]
+
+
+@pytest.mark.parametrize('seed', [1, 2])
+def test_csv_randomly_mutated_lines_equal_python_can_line_by_line(tmp_path, seed):
+    """Lines with random edits: the same frames and the same bad lines as python-can's code."""
+    from nodes.can import csvlog
+    rng = np.random.default_rng(seed)
+    base = ['1700000000.000125,0x1a0,0,0,0,8,LYEHp/jlQVY=', '1.5,0x7f4,1,0,0,4,AQIDBA==',
+            '17.25,123,0,1,0,3,qrvM', '0.0,0x0,0,0,1,0,']
+    alphabet = list('0123456789abcdefxX.,=+/_ eAZ\t') + ['', '==', ',,']
+    lines = []
+    for _ in range(1500):
+        s = list(base[int(rng.integers(len(base)))])
+        for _ in range(int(rng.integers(1, 3))):
+            op, pos = int(rng.integers(3)), int(rng.integers(len(s) + 1))
+            ch = alphabet[int(rng.integers(len(alphabet)))]
+            if op == 0:
+                s.insert(pos, ch)
+            elif s:
+                s[min(pos, len(s) - 1)] = ch if op == 1 else ''
+        lines.append(''.join(s))
+    path = tmp_path / 'fuzz.csv'
+    path.write_text('timestamp,arbitration_id,extended,remote,error,dlc,data\n'
+                    + '\n'.join(lines) + '\n')
+    ref, ref_bad = [], []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            ref.append(csvlog.parse_line(line))
+        except Exception:  # noqa: BLE001 - python-can's line logic rejects the line
+            ref_bad.append(i + 2)
+    report = LogReport()
+    got, _ = logs.read_log_channels(path, report)
+    assert report.bad_lines == len(ref_bad) > 100
+    assert [b['line'] for b in report.bad] == ref_bad[:len(report.bad)]
+    want = logs._message_block(ref).frames
+    assert len(got) == len(want) > 100 and len(got) - report.per_line > 100
+    width = max(want.width, got.width)
+    want, got = want.widened(width), got.widened(width)
+    for field in FIELDS:
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
