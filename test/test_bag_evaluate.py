@@ -380,6 +380,23 @@ def test_cli_outputs_and_json(tmp_path, bags):
                                                                   rel=1e-9)
     e = outs['energy/electric_power'][1]
     assert len(e) == doc['bag_report']['intervals']
+    # the output bag is MCAP by default (a sqlite3 input); --out-storage sqlite3 keeps SQLite
+    assert [p.suffix for p in bag_io.bag_paths(out / 'outputs_bag')] == ['.mcap']
+    out2 = tmp_path / 'ev2'
+    r = _cli('evaluate', bag, '--config', 'bev_compact', '--out', out2, '--no-table',
+             '--no-plot', '--out-storage', 'sqlite3')
+    assert r.returncode == 0, r.stderr
+    assert [p.suffix for p in bag_io.bag_paths(out2 / 'outputs_bag')] == ['.db3']
+    assert (out2 / 'outputs_bag' / 'metadata.yaml').is_file()
+    same = read_plain(out2 / 'outputs_bag')
+    assert set(same) == set(outs) and 'battery/state' in same
+    for topic, (t, v) in outs.items():
+        np.testing.assert_array_equal(same[topic][0], t)
+        np.testing.assert_array_equal(same[topic][1], v)
+    r = _cli('evaluate', bag, '--config', 'bev_compact', '--out', tmp_path / 'ev3',
+             '--out-storage', 'rosbag1')
+    assert r.returncode == 2 and 'Traceback' not in r.stderr
+    assert 'vehicle-energy evaluate: error: argument --out-storage' in r.stderr
 
 
 def test_corrupt_and_truncated_bags(tmp_path, bags):
@@ -630,3 +647,97 @@ def test_float64_columns_equal_one_topic_at_a_time(tmp_path, storage):
             raw = con.execute('SELECT data FROM messages ORDER BY id').fetchall()
         assert [bytes(r[0]) for r in raw[:3]] == [bag_io.encode_float64([c[0]])[0]
                                                   for c in cols]
+
+
+def test_mcap_chunks_built_by_numpy_equal_rosbags_bytes(tmp_path):
+    """The numpy MCAP path writes the bytes of rosbags' per-message ``McapWriter.write``.
+
+    Several batches (Float64 columns of 3 topics, a 2nd type added midway, messages
+    written by rosbags one by one in between) over three 1 MiB chunks: the ``.mcap`` files and
+    metadata.yaml are identical to those of the same calls through rosbags message by
+    message, and rosbags reads every message back.
+    """
+    rng = np.random.default_rng(4)
+    n = 12_000
+    names = ['energy/wheel_power', 'energy/fuel_power', 'energy/fuel_energy']
+    cols = [rng.normal(0, 1e4, n) for _ in names]
+    t_ns = 1_700_000_000_000_000_123 + np.arange(n, dtype=np.int64) * 5_000_001
+    wide = [bytes(rng.integers(0, 256, 60, dtype=np.uint8)) for _ in range(n // 2)]
+
+    def write(path, fast):
+        with bag_io.BagWriter(path, storage='mcap') as w:
+            if not fast:
+                w._fast = lambda: None
+            for part in (slice(0, 2000), slice(2000, n // 2)):
+                w.write_float64_columns(names, t_ns[part], [c[part] for c in cols])
+                w.write_batch('raw', bag_io.FLOAT64, t_ns[part][:3],
+                              bag_io.encode_float64(cols[0][part][:3]))
+            w.write_float64('single', t_ns[n // 2:n // 2 + 1], [1.5])
+            for t in t_ns[n // 2:n // 2 + 3].tolist():         # rosbags' own write
+                w.write_raw('alone', bag_io.FLOAT64, t, bag_io.encode_float64([t])[0])
+            w.write_batch('other', 'std_msgs/msg/String', t_ns[:len(wide)], wide)
+            w.write_float64_columns(names, t_ns[n // 2:], [c[n // 2:] for c in cols])
+
+    write(tmp_path / 'fast' / 'b', True)
+    write(tmp_path / 'slow' / 'b', False)
+    for name in ('b.mcap', 'metadata.yaml'):
+        got = (tmp_path / 'fast' / 'b' / name).read_bytes()
+        assert got == (tmp_path / 'slow' / 'b' / name).read_bytes(), name
+    assert (tmp_path / 'fast' / 'b' / 'b.mcap').stat().st_size > 2 * 2**20
+    with bag_io.open_bag(tmp_path / 'fast' / 'b') as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        got = {}
+        for conn, t, raw in reader.messages():
+            got.setdefault(conn.topic, []).append((t, raw))
+    assert counts['/energy/fuel_power'] == n and len(got['/energy/fuel_power']) == n
+    for topic, c in zip(names, cols):
+        np.testing.assert_array_equal([t for t, _ in got['/' + topic]], t_ns)
+        np.testing.assert_array_equal(bag_io.decode_float64([r for _, r in got['/' + topic]]),
+                                      c)
+
+
+def test_table_csv_bytes_equal_pyarrow_float_writer(tmp_path):
+    """Integral columns printed as integers give the bytes of pyarrow's float64 CSV writer.
+
+    Chunks mix integral columns (flags, zeros, values near the 2**31 limit) with -0.0, NaN,
+    inf, 1e10 and fractions; the reference is ``pyarrow.csv.CSVWriter`` of the float table.
+    """
+    pa = pytest.importorskip('pyarrow')
+    pcsv = pytest.importorskip('pyarrow.csv')
+    from nodes.bags.evaluate import EXACT_INT_TEXT, TableSink, _arrow_table
+    rng = np.random.default_rng(8)
+    n = 500
+    edge = np.array([EXACT_INT_TEXT - 1, -(EXACT_INT_TEXT - 1), 1e9, 99999.0, 0.0])
+    chunks = []
+    for k in range(4):
+        c = {'t_s': np.arange(k * n, (k + 1) * n) * 0.005,
+             'gear': rng.integers(0, 6, n).astype(float),
+             'zero': np.zeros(n),
+             'edge': np.resize(edge, n),
+             'power_w': rng.normal(0, 1e4, n)}
+        c['odd'] = rng.integers(-5, 5, n).astype(float)
+        c['odd'][k] = (-0.0, np.nan, np.inf, 1e10)[k]           # each breaks the int path
+        if k == 2:
+            c['edge'][7] = EXACT_INT_TEXT
+        chunks.append(c)
+    sink = TableSink(tmp_path)
+    for c in chunks:
+        sink.add(c)
+    sink.close()
+    ref = tmp_path / 'ref.csv'
+    names = list(chunks[0])
+    schema = _arrow_table(pa, names, [chunks[0][k] for k in names]).schema
+    with pcsv.CSVWriter(str(ref), schema) as w:
+        for c in chunks:
+            w.write_table(_arrow_table(pa, names, [c[k] for k in names]))
+    got = (tmp_path / 'outputs.csv').read_bytes()
+    assert got == ref.read_bytes()
+    assert b',-0\n' in got
+    from nodes.bags.evaluate import _integer_columns
+    arrays = [chunks[2][k] for k in names]
+    types = dict(zip(names, _integer_columns(pa, _arrow_table(pa, names, arrays),
+                                             arrays).schema.types))
+    assert types['gear'] == types['zero'] == pa.int64()       # the integer path is taken
+    assert types['edge'] == types['odd'] == types['power_w'] == pa.float64()
+    table = np.genfromtxt(tmp_path / 'outputs.csv', delimiter=',', names=True)
+    np.testing.assert_array_equal(table['gear'], np.concatenate([c['gear'] for c in chunks]))

@@ -219,6 +219,9 @@ def atomic_file(path, mode='w'):
     fd, tmp = tempfile.mkstemp(prefix=f'{path.name}.', suffix='.tmp', dir=str(path.parent))
     os.close(fd)
     tmp = Path(tmp)
+    umask = os.umask(0o022)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it 0600: give it a new file's mode
     try:
         yield tmp
         os.replace(tmp, path)
@@ -244,9 +247,14 @@ def describe_os_error(exc):
     return what
 
 
-def save_figure(fig, path, dpi=100):
-    """Save a matplotlib figure atomically; the format follows the suffix (default PNG)."""
+def save_figure(fig, path, dpi=100, **kwargs):
+    """Save a matplotlib figure atomically; the format follows the suffix (default PNG).
+
+    ``kwargs`` go to ``fig.savefig`` (``pil_kwargs`` only for PNG, the format that uses it).
+    """
     fmt = Path(path).suffix.lstrip('.').lower() or 'png'
+    if fmt != 'png':
+        kwargs.pop('pil_kwargs', None)
     with atomic_file(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=fmt)
+        fig.savefig(tmp, dpi=dpi, format=fmt, **kwargs)
     return Path(path)

@@ -9,9 +9,13 @@ folder's README) a config is built from the list's columns alone (:func:`vehicle
   without a usable N/V (999.9) from the axle ratio, or 9 when neither is given,
 - motor: ``motor.model: generic`` from the rated power, with the base speed of the
   launch-adhesion rule (:func:`energy_models.generic.motor_base_speed`), the maximum speed
-  at :data:`TOP_SPEED_MPH`; an all-wheel drive (drive A, 4, P) as two machines of half the
-  power each that both turn and pay their no-load loss (:func:`machines`; the list does not
-  count motors beyond the drive code),
+  at :data:`TOP_SPEED_MPH`; an all-wheel drive (drive A, 4, P) as two machines, the
+  primary with :attr:`BevConstants.primary_share` of the power, driving alone at light load
+  while the other coasts unexcited ((2.36b); :func:`machines`; the list does not count
+  motors beyond the drive code); machine types, inverter and a secondary disconnect from
+  the manufacturers' descriptions in ``config/validation/bev_machine_types.csv``
+  (:func:`machine_spec`; unknown: PM on IGBT), the drivetrain efficiency of a two-speed
+  gearbox from the list's gears,
 - battery: ``battery.chemistry: nmc`` at 400 V, energy by the size rule
   (:data:`BATTERY_KWH_PER_KG` of test mass; the list does not give it).
 
@@ -32,6 +36,7 @@ Usage: ``.venv/bin/python bench/validate_bev.py [--tune] [--limit N]``
 import argparse
 import dataclasses
 import math
+import re
 import sys
 
 import numpy as np
@@ -46,6 +51,7 @@ from nodes.validation import testlist
 from nodes.validation.testlist import number
 
 DATA = share_dir() / 'config' / 'validation' / 'epa_2022_bev.csv'
+MACHINES = share_dir() / 'config' / 'validation' / 'bev_machine_types.csv'
 HP_W = 745.699872
 MPH_MPS = 0.44704
 RPM = 2 * math.pi / 60
@@ -66,13 +72,48 @@ class BevConstants:
     """Global constants of the validation BEV (not per vehicle)."""
 
     drivetrain_efficiency: float = 0.97     # single reduction + differential
-    rotating_fraction: float = 0.0454        # tuned
+    rotating_fraction: float = 0.01486        # tuned
     wheel_radius_m: float = 0.34
     aux_power_w: float = 250.0              # 12 V loads and pumps, no climate control
-    charger_efficiency: float = 0.8896      # level-2 on-board charger, AC → DC (tuned)
+    charger_efficiency: float = 0.9358      # level-2 on-board charger, AC → DC (tuned)
     charge_power_w: float = 7200.0
+    charge_standby_power_w: float = 250.0   # the 12 V loads run on while the car charges (C2)
     regen_min_speed_mps: float = 1.4
     nominal_voltage_v: float = 400.0
+    two_speed_efficiency: float = 0.8899      # gears = 2: shift clutches and a second mesh
+    primary_share: float = 0.6              # all-wheel drives: primary machine's share (rule)
+
+
+_MACHINE_TABLE = []
+
+
+def machine_table(path=MACHINES):
+    """Rows of the machine-type table (``config/validation/bev_machine_types.csv``)."""
+    if path != MACHINES:
+        return testlist.load_rows(path)
+    if not _MACHINE_TABLE:
+        _MACHINE_TABLE.extend(testlist.load_rows(path))
+    return _MACHINE_TABLE
+
+
+def machine_spec(row, table=None):
+    """The machine-type table's entry for ``row``, or {} (unknown: the generic default).
+
+    First entry whose make (empty = any) equals the row's, whose ``model_pattern`` (a
+    regular expression) is found in the model name, and whose ``drive`` (empty = any; A
+    stands for every all-wheel drive code) fits, all case-insensitive.
+    """
+    make, model = row['make'].upper(), row['model'].lower()
+    awd = machines(row) > 1
+    for e in machine_table() if table is None else table:
+        if e['make'] and e['make'].upper() != make:
+            continue
+        if not re.search(e['model_pattern'], model):
+            continue
+        if e['drive'] and (e['drive'] == 'A') != awd:
+            continue
+        return e
+    return {}
 
 
 def load_rows(path=DATA):
@@ -99,6 +140,19 @@ def split(rows):
     """
     return ([r for r in rows[0::2] if not excluded_reason(r)],
             [r for r in rows[1::2] if not excluded_reason(r)])
+
+
+def machine_label(row):
+    """Group label of the machine types of ``row``: 'pm', 'pm + induction, sic', ..."""
+    spec = machine_spec(row)
+    if not spec:
+        return 'not in the table (pm)'
+    kinds = [spec['machine_type']]
+    second = spec['secondary_machine_type']
+    if machines(row) > 1 and second not in ('same', '', kinds[0]):
+        kinds.append(second)
+    label = ' + '.join(kinds)
+    return label + (', sic' if spec['inverter'] == 'sic' else '')
 
 
 def rated_power_w(row, mass_kg):
@@ -134,13 +188,16 @@ def vehicle_values(row, bc=BevConstants()):
     r_w = bc.wheel_radius_m
     ratio = gear_ratio(row, r_w)
     w_max = ratio * TOP_SPEED_MPH * MPH_MPS / r_w
+    spec = machine_spec(row)
+    n = machines(row)
+    eta = bc.two_speed_efficiency if number(row, 'gears') >= 2 else bc.drivetrain_efficiency
     return {
         'vehicle.name': f"{row['make']} {row['model']}",
         'vehicle.powertrain': 'bev',
         'vehicle.mass_kg': mass,
         'vehicle.rotating_mass_kg': bc.rotating_fraction * mass,
         'vehicle.wheel_radius_m': r_w,
-        'vehicle.drivetrain_efficiency': bc.drivetrain_efficiency,
+        'vehicle.drivetrain_efficiency': eta,
         'road_load.model': 'epa',
         'road_load.epa_a_lbf': number(row, 'target_a_lbf'),
         'road_load.epa_b_lbf_per_mph': number(row, 'target_b_lbf_per_mph'),
@@ -149,8 +206,12 @@ def vehicle_values(row, bc=BevConstants()):
         'motor.rated_power_w': rated_power_w(row, mass)[0],
         'motor.max_speed_radps': w_max,
         'motor.gear_ratio': ratio,
-        'motor.machines': machines(row),
-        'motor.machines_turning': machines(row),
+        'motor.machines': n,
+        'motor.machines_turning': 1 if spec.get('secondary_disconnect') == 'Y' else n,
+        'motor.machine_type': spec.get('machine_type') or 'pm',
+        'motor.secondary_machine_type': spec.get('secondary_machine_type') or 'same',
+        'motor.inverter': spec.get('inverter') or 'igbt',
+        'motor.primary_share': bc.primary_share if n > 1 else 0.0,
         'motor.regen_min_speed_mps': bc.regen_min_speed_mps,
         'electrical.aux_power_w': bc.aux_power_w,
         'battery.model': 'circuit',
@@ -162,6 +223,7 @@ def vehicle_values(row, bc=BevConstants()):
         'battery.soc_max': 1.0,
         'charger.efficiency': bc.charger_efficiency,
         'charger.power_w': bc.charge_power_w,
+        'charger.standby_power_w': bc.charge_standby_power_w,
     }
 
 
@@ -182,7 +244,7 @@ def predict(row, bc=BevConstants()):
         soc = 0.5 * (float(o['soc_start'][0]) + float(o['soc'][-1]))
         e_wall = wall_energy_j(e_b, float(pt.battery.ocv(soc)),
                                float(pt.battery.resistance(soc)), cfg['charger.efficiency'],
-                               cfg['charger.power_w'])
+                               cfg['charger.power_w'], cfg['charger.standby_power_w'])
         miles = float(np.sum(o['speed_mps'] * dt)) / 1609.344
         out[name] = e_wall / 3.6e6 / miles * 100.0
         pm, wm = o['motor_power_w'], o['motor_torque_nm'] * o['motor_speed_radps']
@@ -233,8 +295,15 @@ TUNED = {  # name -> (object, lo, hi)
     'copper_fraction': ('motor', 0.01, 0.3),
     'hysteresis_share': ('motor', 0.0, 1.0),
     'constant_share': ('motor', 0.0, 0.8),
-    'charger_efficiency': ('vehicle', 0.85, 0.96),
+    'charger_efficiency': ('vehicle', 0.85, 0.97),
     'rotating_fraction': ('vehicle', 0.0, 0.05),
+    'mechanical_share': ('motor', 0.1, 0.6),
+    'induction_magnetising_share': ('motor', 0.0, 3.0),
+    'induction_copper_factor': ('motor', 1.0, 2.5),
+    'eesm_excitation_share': ('motor', 0.0, 2.0),
+    'eesm_copper_factor': ('motor', 1.0, 2.0),
+    'sic_inverter_factor': ('motor', 0.3, 1.0),
+    'two_speed_efficiency': ('vehicle', 0.85, 0.97),
 }
 
 
@@ -251,12 +320,52 @@ def apply(params):
     return BevConstants(**{k: v for k, v in params.items() if TUNED[k][0] == 'vehicle'})
 
 
+SHAPE_SIZES = ((30e3, 120.0, 9000.0), (80e3, 254.0, 10390.0), (211e3, 420.0, 18000.0),
+               (480e3, 900.0, 16000.0), (820e3, 1200.0, 20000.0), (1100e3, 1400.0, 20000.0))
+PEAK_RANGE = (0.95, 0.98)   # published machine + inverter maps: 94-97 % peak, none above 98 %
+CRUISE_MIN = 0.90           # and ≥ 90 % at highway cruise (20 kW at 0.4 ω_max)
+
+
+def shape_violation(sizes=SHAPE_SIZES):
+    """How far the generic PM machines (M1) of ``sizes`` leave the published shape.
+
+    ``sizes``: (P_r [W], k_m7 [N·m], rpm). Shape: peak in :data:`PEAK_RANGE` (≥ 0.94 below
+    80 kW), highway cruise ≥ :data:`CRUISE_MIN`. Returns the sum of the shortfalls (in
+    efficiency), 0 when every size has the shape.
+    """
+    out = 0.0
+    for p, t, rpm in sizes:
+        d = generic.generic_motor(p, t, max_speed_radps=rpm * RPM)
+        k = (d['motor.k_m0'], d['motor.k_m1'], d['motor.k_m2'], d['motor.k_m4'])
+        w_max = rpm * RPM
+        peak = float(np.nanmax(generic.motor_efficiency_grid(
+            k, t, d['motor.base_speed_radps'], w_max, 121)[2]))
+        lo = PEAK_RANGE[0] if p >= 80e3 else PEAK_RANGE[0] - 0.01
+        out += max(0.0, lo - peak) + max(0.0, peak - PEAK_RANGE[1])
+        wh = 0.4 * w_max
+        t_h = 20e3 / wh
+        eta = 20e3 / (20e3 + k[0] + k[1] * wh + k[2] * wh * wh + k[3] * t_h * t_h)
+        out += max(0.0, CRUISE_MIN - eta)
+    return out
+
+
+def objective(rows, bc):
+    """:func:`score` plus a penalty where a generic machine leaves the published shape.
+
+    The list alone would buy a few tenths of a percent with machines no published map shows
+    (a 1.1 MW drive peaking above 98 %, a 30 kW one below 94 %); :func:`shape_violation`
+    keeps the tuned constants physical.
+    """
+    return score(rows, bc) + 10.0 * shape_violation()
+
+
 def tune(rows, sweeps=2, log=print):
-    """Bounded golden-section coordinate search of :data:`TUNED` minimising :func:`score`."""
+    """Bounded golden-section coordinate search of :data:`TUNED` minimising :func:`objective`."""
     params = current_params()
-    log(f'start: {score(rows, apply(params)):.4f}')
+    log(f'start: {objective(rows, apply(params)):.4f}')
     params, best = coordinate_search(
-        lambda p: score(rows, apply(p)), params, {k: (lo, hi) for k, (_, lo, hi) in TUNED.items()},
+        lambda p: objective(rows, apply(p)), params,
+        {k: (lo, hi) for k, (_, lo, hi) in TUNED.items()},
         sweeps, 10, lambda sweep, name, x, b: log(f'sweep {sweep} {name} = {x:.6g}: {b:.4f}'))
     apply(params)
     return params, best
@@ -271,10 +380,11 @@ def main(argv=None):
     listed = load_rows()[:args.limit or None]
     rows, excluded = comparable(listed)
     train, test = split(listed)
+    bc = apply(current_params())
     if args.tune:
         params, _ = tune(train)
         print('tuned:', params)
-    bc = apply(current_params())
+        bc = apply(params)
     for title, sub in (('held-out (odd rows)', test), ('training (even rows)', train),
                        ('all', rows)):
         e = errors(sub, bc)
