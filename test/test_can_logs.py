@@ -154,12 +154,18 @@ def test_unknown_short_and_garbage_frames_are_counted_not_fatal(tmp_path):
     assert result.decoded['HV_BATTERY'].values['PackCurrent'].tolist() == [-12.5]
 
 
-def test_chunked_log_decoding_equals_one_batch(tmp_path):
+def _j1939_drive_log(tmp_path):
+    """A 6 s synthetic J1939 drive written as a candump log: (db, bound map, traffic, path)."""
     db = load_dbc(CAN_DIR / 'j1939_minimal.dbc')
     bound = load_map(CAN_DIR / 'j1939_map.yaml').bind(db)
     traffic = synth.j1939_drive(db, duration_s=6.0)
     path = tmp_path / 'drive.log'
     _write(path, traffic.messages())
+    return db, bound, traffic, path
+
+
+def test_chunked_log_decoding_equals_one_batch(tmp_path):
+    db, bound, traffic, path = _j1939_drive_log(tmp_path)
     whole = decode_frames(traffic.frames(), db, bound)
     chunked = decode_log(path, db, bound, chunk_frames=53)       # cuts BAM transfers
     assert chunked.counts.as_dict() == whole.counts.as_dict()
@@ -191,11 +197,7 @@ def test_threaded_reading_equals_serial_and_hands_over_the_readers_errors(tmp_pa
     """``decode_log`` reads in a worker thread one block ahead; nothing else changes."""
     from nodes.can import textlog
     from nodes.can.offline import prefetch
-    db = load_dbc(CAN_DIR / 'j1939_minimal.dbc')
-    bound = load_map(CAN_DIR / 'j1939_map.yaml').bind(db)
-    traffic = synth.j1939_drive(db, duration_s=6.0)
-    path = tmp_path / 'drive.log'
-    _write(path, traffic.messages())
+    db, bound, traffic, path = _j1939_drive_log(tmp_path)
     with open(path, 'a') as handle:
         handle.write('(1700000000.5) can0 garbled\n')
     saved = textlog.BLOCK_BYTES
