@@ -188,6 +188,74 @@ HAND_TRC_10 = """\
 """
 
 
+#: python-can CSV lines python-can accepts, in the forms its writer does not produce (each
+#: field odd in one way), between plain lines.
+HAND_CSV = """\
+timestamp,arbitration_id,extended,remote,error,dlc,data
+1700000000.5,0x123,0,0,0,8,AQIDBAUGBwg=
+1700000001,123,1,0,0,3,qrvM
+.25,0X7FF,0,0,0,2,ESI=
+17.,7ff,0,0,0,1,/w==
+1700000000.123456789,0x1,0,0,0,0,
+12345678901234567.5,0x2,0,0,0,1,AA==
+1e3,0x3,0,0,0,1,AA==
+ 5.5,0x10,0,0,0,1,AA==
+1.5,0x1FFFFFFF,1,0,0,8,AAAAAAAAAAA=
+2.5,0x123,0,1,0,4,
+2.75,0x123,0,1,0,4,AQIDBA==
+3.0,0x0,0,0,1,0,
+3.5,0x10,0,0,0,08,AQIDBAUGBwg=
+3.75,0x10,0,0,0,12,AQIDBAUGBwgJCgsM
+4.0,0x10,0,0,0, 8,AQID
+4.25,0x10,2,yes,0,3,AQID
+4.5,0x10,0,0,0,3,AQ ID
+4.6,0x10,0,0,0,3,AQID\r
+5.0,+0x10,0,0,0,3,AQID
+5.25,0x_10,0,0,0,3,AQID
+5.5,0xabcdef,1,0,0,2,q80=
+5.75,0x10,0,0,0,64,AAECAwQFBgcICQoLDA0ODxAREhMUFRYXGBkaGxwdHh8gISIjJCUmJygpKissLS4vMDEyMzQ1Njc4OTo7PD0+Pw==
+6.0,0x10,0,0,0,8,AQIDBAUGBwg=
+7.0,0x10,0,0,0,8,/w==
+7.5,0x10,0,0,0,8,AQI=
+"""
+
+#: python-can CSV lines its reader raises on (bad lines), each line number known.
+BAD_CSV_LINES = ['1.0,0x10,0,0,0,3,AQI', '1.0,0x10,0,0,0,3,AQ=D', '1.0,0xZZ,0,0,0,3,AQID',
+                 '1.0.0,0x10,0,0,0,3,AQID', '1.0,0x10,0,0,0,x,AQID', '1.0,0x10,0,0,0,3',
+                 '1.0,0x10,0,0,0,3,AQID,', 'abc,0x10,0,0,0,3,AQID', '1.0,0x,0,0,0,3,AQID',
+                 '1.0,0x10,0,0,0,,AQID']
+
+
+def test_csv_odd_fields_read_equal_to_python_can(tmp_path):
+    """Each field in a form python-can accepts but does not write, next to plain lines."""
+    path = tmp_path / 'hand.csv'
+    path.write_bytes(HAND_CSV.encode())
+    ref, _ = logs.python_can_frames(path)
+    assert len(ref) == HAND_CSV.count('\n') - 1
+    _assert_equal(path)
+
+
+def test_csv_lines_python_can_rejects_are_bad_lines(tmp_path):
+    """Every line python-can's CSV line logic raises on is counted with its number."""
+    from nodes.can import csvlog
+    good = '2.0,0x20,0,0,0,2,ESI='
+    lines = ['timestamp,arbitration_id,extended,remote,error,dlc,data']
+    for bad in BAD_CSV_LINES:
+        with pytest.raises(Exception):
+            csvlog.parse_line(bad)
+        lines += [good, bad]
+    lines.append(good)
+    path = tmp_path / 'bad.csv'
+    path.write_text('\n'.join(lines) + '\n')
+    report = LogReport()
+    frames, _ = logs.read_log_channels(path, report)
+    assert report.bad_lines == len(BAD_CSV_LINES)
+    assert [b['line'] for b in report.bad] == [3 + 2 * k for k in range(len(BAD_CSV_LINES))]
+    assert len(frames) == len(BAD_CSV_LINES) + 1
+    assert (frames.arbitration_id == 0x20).all() and (frames.dlc == 2).all()
+    np.testing.assert_array_equal(frames.data[:, :2], [[0x11, 0x22]] * len(frames))
+
+
 @pytest.mark.parametrize('name, text', [('hand.log', HAND_LOG), ('hand.asc', HAND_ASC),
                                         ('hand_dec.asc', HAND_ASC_DEC),
                                         ('hand_pm.asc', HAND_ASC_PM),
@@ -664,3 +732,45 @@ def test_sixteen_digit_timestamps_equal_float_across_two_to_the_53(tmp_path, low
     frames = logs.read_log(path, report=report)
     assert report.per_line == 0 and report.bad_lines == 0
     assert frames.timestamp.tolist() == [float(t) for t in texts]
+
+
+@pytest.mark.parametrize('seed', [1, 2])
+def test_csv_randomly_mutated_lines_equal_python_can_line_by_line(tmp_path, seed):
+    """Lines with random edits: the same frames and the same bad lines as python-can's code."""
+    from nodes.can import csvlog
+    rng = np.random.default_rng(seed)
+    base = ['1700000000.000125,0x1a0,0,0,0,8,LYEHp/jlQVY=', '1.5,0x7f4,1,0,0,4,AQIDBA==',
+            '17.25,123,0,1,0,3,qrvM', '0.0,0x0,0,0,1,0,']
+    alphabet = list('0123456789abcdefxX.,=+/_ eAZ\t') + ['', '==', ',,']
+    lines = []
+    for _ in range(1500):
+        s = list(base[int(rng.integers(len(base)))])
+        for _ in range(int(rng.integers(1, 3))):
+            op, pos = int(rng.integers(3)), int(rng.integers(len(s) + 1))
+            ch = alphabet[int(rng.integers(len(alphabet)))]
+            if op == 0:
+                s.insert(pos, ch)
+            elif s:
+                s[min(pos, len(s) - 1)] = ch if op == 1 else ''
+        lines.append(''.join(s))
+    path = tmp_path / 'fuzz.csv'
+    path.write_text('timestamp,arbitration_id,extended,remote,error,dlc,data\n'
+                    + '\n'.join(lines) + '\n')
+    ref, ref_bad = [], []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            ref.append(csvlog.parse_line(line))
+        except Exception:  # noqa: BLE001 - python-can's line logic rejects the line
+            ref_bad.append(i + 2)
+    report = LogReport()
+    got, _ = logs.read_log_channels(path, report)
+    assert report.bad_lines == len(ref_bad) > 100
+    assert [b['line'] for b in report.bad] == ref_bad[:len(report.bad)]
+    want = logs._message_block(ref).frames
+    assert len(got) == len(want) > 100 and len(got) - report.per_line > 100
+    width = max(want.width, got.width)
+    want, got = want.widened(width), got.widened(width)
+    for field in FIELDS:
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
