@@ -19,7 +19,7 @@ from std_msgs.msg import Float64
 
 from conftest import spin_until
 from nodes.estimator_node import build_node, config_params, make_executor
-from nodes.ros.msgs import s_to_stamp, stamp_to_s
+from nodes.ros.msgs import level_of, s_to_stamp, stamp_to_s
 
 _COUNTER = itertools.count()
 SPEED_MSG = {'float64': Float64, 'twist': TwistStamped, 'odometry': Odometry}
@@ -158,6 +158,17 @@ class Harness:
         ns = int(round(t_s * 1e9))
         pub.publish(Clock(clock=stamp(t_s)))
         assert self.spin(lambda: self.node.get_clock().now().nanoseconds == ns), 'no /clock'
+
+    def diagnostic(self, name_part):
+        """(level, message) of this node's newest ``/diagnostics`` status naming ``name_part``.
+
+        (None, '') while no such status has been received.
+        """
+        for arr in reversed(self.received.get('/diagnostics', [])):
+            for s in arr.status:
+                if s.name.startswith(self.namespace[1:] + '/') and name_part in s.name:
+                    return level_of(s), s.message
+        return None, ''
 
     def values(self, topic):
         """Received Float64 data of ``topic`` as an array (after :meth:`settle`)."""

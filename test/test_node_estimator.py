@@ -19,7 +19,6 @@ from energy_models import build_powertrain, simulate, Status  # noqa: E402
 from node_harness import Harness  # noqa: E402
 from nodes.common.config import load_config  # noqa: E402
 from nodes.common.cycles import load_cycle  # noqa: E402
-from nodes.ros.msgs import level_of  # noqa: E402
 
 pytestmark = pytest.mark.ros
 CONFIGS = sorted(p.stem for p in CONFIG_DIR.glob('*.yaml')
@@ -240,14 +239,7 @@ def test_bad_inputs_never_crash_and_time_jumps_keep_totals(h):
 def test_diagnostics_levels_over_dds(h):
     h.start('bev_compact', node__diagnostics_period_s=0.1, node__speed_timeout_s=0.3)
     arrays = h.received['/diagnostics']
-
-    def level(name_part):
-        for arr in reversed(arrays):
-            for s in arr.status:
-                if s.name.startswith(h.namespace[1:] + '/') and name_part in s.name:
-                    return level_of(s), s.message
-        return None, ''
-
+    level = h.diagnostic
     assert h.spin(lambda: level('speed input')[0] is not None, 5.0)
     assert level('speed input')[0] == 1                      # WARN: nothing received yet
     assert level('state')[0] == 0

@@ -23,7 +23,6 @@ from std_msgs.msg import Float64, String  # noqa: E402
 
 from node_harness import Harness  # noqa: E402
 from nodes.ros import msgs as ros_msgs  # noqa: E402
-from nodes.ros.msgs import level_of  # noqa: E402
 
 pytestmark = pytest.mark.ros
 EXTREME = [0.0, -0.0, 1.0, -2.5e-310, 5e-324, 1.7976931348623157e308, -math.inf, math.inf,
@@ -132,15 +131,7 @@ def test_inputs_have_no_event_handlers_but_a_graph_check(h):
                    node__diagnostics_period_s=0.1)
     # one handler left: the speed subscription's message_lost (loss counting)
     assert len(list(node.waitables)) - 2 <= 1        # 2: rclpy's /parameter_events publisher
-    arrays = h.received['/diagnostics']
-
-    def status(part):
-        for arr in reversed(arrays):
-            for s in arr.status:
-                if s.name.startswith(h.namespace[1:] + '/') and part in s.name:
-                    return level_of(s), s.message
-        return None, ''
-
+    status = h.diagnostic
     assert h.spin(lambda: status('slope input')[0] == 0, 5.0), status('slope input')
     best = h.probe.create_publisher(
         Float64, 'vehicle/slope', QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
