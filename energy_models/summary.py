@@ -81,46 +81,40 @@ def accumulate_one(run, x):
     keys = tuple(x)
     last = _LAST                    # one read: (names, plan) stay a pair across threads
     if keys == last[0]:             # the same names as the interval before: no hashing
-        return last[1](run, x)
-    add = _PLANS.get(keys)
-    if add is None:
-        if len(_PLANS) > 64:
-            _PLANS.clear()
-        add = _PLANS[keys] = _compile(_plan(keys))
-    _LAST = keys, add
-    return add(run, x)
-
-
-def _compile(plan):
-    """The plan as one straight-line function ``add(run, x)`` (no loops, no tuple unpacking).
-
-    Generated from :func:`_plan` once per set of output names: the same operations in the
-    same order as the loops it replaces (a sum is ``old + v``, an energy ``0.0 + x[p]·dt``
-    term by term), so the running totals are bit for bit those of :func:`add_totals`.
-    """
+        plan = last[1]
+    else:
+        plan = _PLANS.get(keys)
+        if plan is None:
+            if len(_PLANS) > 64:
+                _PLANS.clear()
+            plan = _PLANS[keys] = _plan(keys)
+        _LAST = keys, plan
     energy, flags, extrema = plan
-    lines = ['def add(run, x):', '    get = run.get', "    dt = x['dt_s']",
-             "    wp = x['wheel_power_w'] * dt"]
-
-    def put(name, value, combine='old + v'):
-        lines.extend((f'    v = {value}', f'    old = get({name!r})',
-                      f'    run[{name!r}] = v if old is None else {combine}'))
-
-    for name, value in (('duration_s', 'dt'), ('distance_m', "x['speed_mps'] * dt"),
-                        ('intervals', '1'), ('traction_energy_j', 'wp if wp > 0 else 0.0'),
-                        ('braking_energy_j', 'wp if wp < 0 else 0.0')):
-        put(name, value)
+    dt = x['dt_s']
+    wp = x['wheel_power_w'] * dt
+    get = run.get
+    for k, v in (('duration_s', dt), ('distance_m', x['speed_mps'] * dt), ('intervals', 1),
+                 ('traction_energy_j', wp if wp > 0 else 0.0),
+                 ('braking_energy_j', wp if wp < 0 else 0.0)):
+        old = get(k)
+        run[k] = v if old is None else old + v
     for name, powers in energy:
-        put(name, ' + '.join(['0.0'] + [f'x[{p!r}] * dt' for p in powers]))
+        v = 0.0
+        for power in powers:
+            v = v + x[power] * dt
+        old = get(name)
+        run[name] = v if old is None else old + v
     for flag in flags:
-        put(flag, f'1 if x[{flag!r}] else 0')
+        old = get(flag)
+        v = 1 if x[flag] else 0
+        run[flag] = v if old is None else old + v
     for key, lo, hi in extrema:
-        put(lo, f'float(x[{key!r}])', 'min(old, v)')
-        put(hi, 'v', 'max(old, v)')
-    lines.append('    return run')
-    scope = {}
-    exec('\n'.join(lines), scope)     # noqa: S102 (source built above from known names)
-    return scope['add']
+        v = float(x[key])
+        old = get(lo)
+        run[lo] = v if old is None else min(old, v)
+        old = get(hi)
+        run[hi] = v if old is None else max(old, v)
+    return run
 
 
 def _plan(keys):
@@ -134,8 +128,8 @@ def _plan(keys):
             tuple(e for e in _EXTREMA if e[0] in keys))
 
 
-_PLANS = {}     # output names of an interval -> the compiled _plan
-_LAST = (None, None)    # the names and compiled plan of the last call
+_PLANS = {}     # output names of an interval -> _plan
+_LAST = (None, None)    # the names and plan of the last call
 _COUNTED = FLAG_COUNTS + EVENT_COUNTS
 _EXTREMA = tuple((key, key + '_min', key + '_max') for key in ('soc', 'fatigue'))
 
