@@ -145,27 +145,8 @@ class _Decimator:
     def _drawn(part):
         return [v for k, v in part.items() if k not in ('t_s', 'dt_s')]
 
-    def _select_new(self, n, part):
-        """Rows of a new chunk (samples ``seen .. seen + n``) to keep: reshaped blocks."""
-        s = self.stride
-        pad = self.seen % s
-        nb = -(-(pad + n) // s)
-        base = np.arange(nb) * s - pad                  # first row of each block (may be < 0)
-        picks = [np.maximum(base, 0), np.minimum(base + s, n) - 1]
-        grid = np.empty(nb * s)
-        for v in self._drawn(part):
-            grid[:pad] = np.nan
-            grid[pad:pad + n] = v
-            grid[pad + n:] = np.nan
-            g = grid.reshape(nb, s)
-            nan = np.isnan(g)
-            picks.append(base + np.where(nan, np.inf, g).argmin(axis=1))
-            picks.append(base + np.where(nan, -np.inf, g).argmax(axis=1))
-        keep = np.unique(np.concatenate(picks))
-        return keep[(keep >= 0) & (keep < n)]
-
     def _select(self, idx, part):
-        """Rows of already kept samples ``idx`` to keep for blocks of ``stride`` samples."""
+        """Rows of samples ``idx`` (sorted sample numbers) to keep for blocks of ``stride``."""
         from nodes.common.plots import run_extremes
         block = idx // self.stride
         starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
@@ -178,7 +159,8 @@ class _Decimator:
         if not n:
             return
         part = {k: np.asarray(cols[k], dtype=float) for k in PLOT_KEYS if k in cols}
-        keep = self._select_new(n, part) if self.stride > 1 else np.arange(n)
+        keep = (self._select(self.seen + np.arange(n), part) if self.stride > 1
+                else np.arange(n))
         self.parts.append((self.seen + keep, {k: v[keep] for k, v in part.items()}))
         self.seen += n
         self.kept += len(keep)
