@@ -696,12 +696,21 @@ def test_mcap_chunks_built_by_numpy_equal_rosbags_bytes(tmp_path):
                                       c)
 
 
-def test_table_csv_bytes_equal_pyarrow_float_writer(tmp_path):
-    """Integral columns printed as integers give the bytes of pyarrow's float64 CSV writer.
+@pytest.mark.parametrize('fast', [True, False], ids=['orjson', 'pyarrow'])
+def test_table_csv_bytes_equal_pyarrow_float_writer(tmp_path, monkeypatch, fast):
+    """The CSV is the text of pyarrow's float64 CSV writer, through either path.
 
     Chunks mix integral columns (flags, zeros, values near the 2**31 limit) with -0.0, NaN,
     inf, 1e10 and fractions; the reference is ``pyarrow.csv.CSVWriter`` of the float table.
+    Without orjson (pyarrow's writer, integral columns printed as int64) every byte is the
+    same; with it (:mod:`nodes.common.csvtext`) every byte but the one number that pyarrow
+    writes in exponent form (``1e+10``), which parses to the same double.
     """
+    from nodes.common import csvtext
+    if fast:
+        pytest.importorskip('orjson')
+    else:
+        monkeypatch.setattr(csvtext, 'orjson', None)
     pa = pytest.importorskip('pyarrow')
     pcsv = pytest.importorskip('pyarrow.csv')
     from nodes.bags.evaluate import EXACT_INT_TEXT, TableSink, _arrow_table
@@ -731,7 +740,12 @@ def test_table_csv_bytes_equal_pyarrow_float_writer(tmp_path):
         for c in chunks:
             w.write_table(_arrow_table(pa, names, [c[k] for k in names]))
     got = (tmp_path / 'outputs.csv').read_bytes()
-    assert got == ref.read_bytes()
+    want = ref.read_bytes()
+    if fast:
+        assert want.count(b'e+10') == 1 and b'e+' not in got
+        assert got == want.replace(b'1e+10', b'10000000000')
+    else:
+        assert got == want
     assert b',-0\n' in got
     from nodes.bags.evaluate import _integer_columns
     arrays = [chunks[2][k] for k in names]

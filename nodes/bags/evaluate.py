@@ -40,6 +40,7 @@ from nodes.bags import bag_io
 
 from nodes.bags import topics as bag_topics
 from nodes.bags.bag_io import BagError, NS
+from nodes.common import csvtext
 from nodes.common.plausibility import describe, plausible
 from nodes.estimator.gaps import describe_gaps, GapMonitor
 
@@ -300,7 +301,13 @@ def _integer_columns(pa, table, arrays):
 
 
 class TableSink(_WorkerSink):
-    """Incremental CSV (and Parquet when pyarrow is importable) of the per-interval outputs."""
+    """Incremental CSV (and Parquet when pyarrow is importable) of the per-interval outputs.
+
+    The CSV text comes from :mod:`nodes.common.csvtext` (orjson's shortest round-trip
+    numbers, a third of the time of pyarrow's writer); without orjson from pyarrow's CSV
+    writer (integral columns through int64, :func:`_integer_columns`), without pyarrow from
+    ``numpy.savetxt`` (``%.17g``). Every path parses back to the same doubles (tested).
+    """
 
     def __init__(self, out_dir, parquet=True):
         self.csv_path = Path(out_dir) / 'outputs.csv'
@@ -327,23 +334,31 @@ class TableSink(_WorkerSink):
         n = len(cols['t_s'])
         arrays = [np.asarray(cols[k], dtype=float) if k in cols else np.full(n, np.nan)
                   for k in self.columns]
-        if self.pa:
+        if self.parquet:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+            table = _arrow_table(pa, self.columns, arrays)
+            if self._pq is None:
+                # no dictionary pages: float columns rarely repeat, and trying costs
+                # 5x the time of the plain encoding (files come out smaller, too)
+                self._pq = pq.ParquetWriter(str(self.parquet_path), table.schema,
+                                            use_dictionary=False)
+            self._pq.write_table(table)
+        text = csvtext.rows(arrays)
+        if text is not None:
+            if self._fh is None:
+                self._fh = open(self.csv_path, 'wb')
+                self._fh.write(csvtext.header(self.columns))
+            self._fh.write(text)
+        elif self.pa:
             import pyarrow as pa
             import pyarrow.csv as pcsv
-            import pyarrow.parquet as pq
             table = _arrow_table(pa, self.columns, arrays)
             first = self._csv is None
             if first:
                 self._csv = pa.OSFile(str(self.csv_path), 'wb')
-                if self.parquet:
-                    # no dictionary pages: float columns rarely repeat, and trying costs
-                    # 5x the time of the plain encoding (files come out smaller, too)
-                    self._pq = pq.ParquetWriter(str(self.parquet_path), table.schema,
-                                                use_dictionary=False)
             pcsv.write_csv(_integer_columns(pa, table, arrays), self._csv,
                            pcsv.WriteOptions(include_header=first))
-            if self._pq is not None:
-                self._pq.write_table(table)
         else:
             if self._fh is None:
                 self._fh = open(self.csv_path, 'w')
