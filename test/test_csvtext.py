@@ -40,7 +40,8 @@ def test_every_kind_of_double_parses_back_bit_for_bit(monkeypatch):
     special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, -5e-324,
                         2.2250738585072014e-308, 1.7976931348623157e308, 0.1,
                         0.30000000000000004, 1e-5, 9.999999999999999e-6, 1e10,
-                        123456789012.0, 2.0**53, 2.0**63, -1.0])
+                        123456789012.0, 2.0**53, 2.0**63, -1.0, 9999999999999998.0, 1e16,
+                        1.0000000000000002e16, -9999999999999998.0])
     powers = np.concatenate([10.0 ** np.arange(-320, 309), -2.5 * 10.0 ** np.arange(-300, 300)])
     x = np.concatenate([bits, special, powers, np.arange(-3000.0, 3000.0)])
     k = 7

@@ -344,12 +344,11 @@ class TableSink(_WorkerSink):
                 self._pq = pq.ParquetWriter(str(self.parquet_path), table.schema,
                                             use_dictionary=False)
             self._pq.write_table(table)
-        text = csvtext.rows(arrays)
-        if text is not None:
+        if csvtext.available():
             if self._fh is None:
                 self._fh = open(self.csv_path, 'wb')
                 self._fh.write(csvtext.header(self.columns))
-            self._fh.write(text)
+            self._fh.writelines(csvtext.blocks(arrays))
         elif self.pa:
             import pyarrow as pa
             import pyarrow.csv as pcsv

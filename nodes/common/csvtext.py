@@ -25,6 +25,7 @@ except ImportError:         # pragma: no cover - exercised by monkeypatching `or
     orjson = None
 
 BLOCK_VALUES = 1 << 18      # values per orjson call: bounded temporaries (~3 MB of text)
+INTEGRAL_POSITIONAL = 1e16  # orjson writes integral doubles below it as "X.0"
 _COMMA, _NL, _DOT, _ZERO = b',\n.0'
 
 
@@ -46,46 +47,49 @@ def rows(arrays):
     """
     if orjson is None:
         return None
+    return b''.join(blocks(arrays))
+
+
+def blocks(arrays):
+    """The rows of :func:`rows` as successive byte strings of about :data:`BLOCK_VALUES` values.
+
+    For writing without joining them (``file.writelines``); requires orjson.
+    """
     k = len(arrays)
-    if not k:
-        return b''
-    n = len(arrays[0])
+    n = len(arrays[0]) if k else 0
     if not n:
-        return b''
+        return
     per = max(1, BLOCK_VALUES // k)
     block = np.empty((min(n, per), k), dtype=np.float64)
-    out = []
     for a in range(0, n, per):
         b = min(n, a + per)
         table = block[:b - a]
         for j, col in enumerate(arrays):     # a block at a time: the transposition in cache
             table[:, j] = col[a:b]
-        out.append(_block(table))
-    return b''.join(out)
+        yield _block(table)
 
 
 def _block(table):
-    """CSV rows of one C-contiguous 2-D float64 block (bytes)."""
+    """CSV rows of one C-contiguous 2-D float64 block (bytes-like)."""
     n, k = table.shape
     flat = table.reshape(-1)
-    text = orjson.dumps(flat, option=orjson.OPT_SERIALIZE_NUMPY)     # b'[v,v,...,v]'
-    body = np.frombuffer(bytearray(text), dtype=np.uint8)[1:]   # writable; ']' ends the last
+    buf = bytearray(orjson.dumps(flat, option=orjson.OPT_SERIALIZE_NUMPY))   # [v,v,...,v]
+    body = np.frombuffer(buf, dtype=np.uint8)       # a writable view of buf
+    # bytes to cut are set to NUL (no number or separator holds one), squeezed out at the end
+    body[0] = 0                                     # '['
     ends = np.flatnonzero(body == _COMMA)           # orjson's numbers never hold a comma
     if len(ends) != flat.size - 1:
         raise AssertionError(f'orjson wrote {len(ends) + 1} values for {flat.size}')
-    ends = np.append(ends, len(body) - 1)
+    ends = np.append(ends, len(body) - 1)           # ']' ends the last value
     body[ends[k - 1::k]] = _NL
-    cut = False
-    # integral values end in ".0" (only they do: a shortest form has no other trailing 0);
-    # bytes to cut are set to NUL (no number or separator holds one) and squeezed out at once
-    whole = ends[(body[ends - 1] == _ZERO) & (body[ends - 2] == _DOT)]
-    if len(whole):
-        body[whole - 1] = 0
-        body[whole - 2] = 0
-        cut = True
+    # integral values below 1e16 are written "X.0" (larger ones "1e+16"), no other has a
+    # trailing ".0" (a shortest form has no trailing zero after the point)
+    whole = ends[(flat == np.trunc(flat)) & (np.abs(flat) < INTEGRAL_POSITIONAL)]
+    body[whole - 1] = 0
+    body[whole - 2] = 0
     bad = ~np.isfinite(flat)
     if bad.any():                                   # "null" -> "nan" / "inf" / "-inf"
-        starts = np.r_[0, ends[:-1] + 1][bad]
+        starts = np.r_[1, ends[:-1] + 1][bad]
         vals = flat[bad]
         nan = np.isnan(vals)
         neg = vals < 0
@@ -93,7 +97,5 @@ def _block(table):
             at = starts[sel]
             for i, ch in enumerate(word.ljust(4, b'\0')):
                 body[at + i] = ch
-        cut = True
-    if cut:
-        body = body[body != 0]
-    return body.tobytes()
+    del body                                        # (releases buf's buffer export)
+    return buf.translate(None, b'\0')
