@@ -126,3 +126,24 @@ def test_evaluation_decimator_keeps_block_extremes_and_stays_bounded(expected):
     assert got['fuel_energy_j'][0] == 0 and got['fuel_energy_j'][-1] == n - 1
     stride_only = y[::dec.stride * 4]
     assert np.nanmax(stride_only) < np.nanmax(y)     # what the old copy did
+
+
+def test_opaque_png_has_savefigs_pixels_in_rgb(tmp_path):
+    """``save_figure(opaque_png=True)`` writes RGB with the pixels ``savefig`` renders (RGBA).
+
+    A translucent figure keeps its alpha channel.
+    """
+    from PIL import Image
+    from nodes.common.outputs import save_figure
+    fig, axes = plots._figure(3)
+    for k, ax in enumerate(axes):
+        ax.plot(np.arange(50.0), np.sin(np.arange(50.0) / (k + 2)), label='x')
+        ax.legend()
+    fig.savefig(tmp_path / 'ref.png', dpi=plots.DPI)
+    save_figure(fig, tmp_path / 'rgb.png', dpi=plots.DPI, opaque_png=True)
+    ref, got = Image.open(tmp_path / 'ref.png'), Image.open(tmp_path / 'rgb.png')
+    assert ref.mode == 'RGBA' and got.mode == 'RGB'
+    np.testing.assert_array_equal(np.asarray(ref)[..., :3], np.asarray(got))
+    fig.patch.set_alpha(0.5)
+    save_figure(fig, tmp_path / 'alpha.png', dpi=plots.DPI, opaque_png=True)
+    assert Image.open(tmp_path / 'alpha.png').mode == 'RGBA'

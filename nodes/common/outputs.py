@@ -247,14 +247,33 @@ def describe_os_error(exc):
     return what
 
 
-def save_figure(fig, path, dpi=100, **kwargs):
+def save_figure(fig, path, dpi=100, opaque_png=False, **kwargs):
     """Save a matplotlib figure atomically; the format follows the suffix (default PNG).
 
     ``kwargs`` go to ``fig.savefig`` (``pil_kwargs`` only for PNG, the format that uses it).
+    ``opaque_png``: a PNG of a figure already at ``dpi`` is drawn once on its canvas and
+    written by Pillow as RGB when every pixel is opaque (a quarter less to compress than
+    savefig's RGBA; the same pixels).
     """
     fmt = Path(path).suffix.lstrip('.').lower() or 'png'
     if fmt != 'png':
         kwargs.pop('pil_kwargs', None)
     with atomic_file(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=fmt, **kwargs)
+        if fmt == 'png' and opaque_png and fig.dpi == dpi and set(kwargs) <= {'pil_kwargs'}:
+            _save_png_rgb(fig, tmp, kwargs.get('pil_kwargs') or {})
+        else:
+            fig.savefig(tmp, dpi=dpi, format=fmt, **kwargs)
     return Path(path)
+
+
+def _save_png_rgb(fig, path, pil_kwargs):
+    """Render ``fig`` on its Agg canvas once; write RGB (RGBA if any pixel is translucent)."""
+    import numpy as np
+    from PIL import Image
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    if (rgba[..., 3] == 255).all():
+        Image.fromarray(np.ascontiguousarray(rgba[..., :3]), 'RGB').save(
+            path, format='png', **pil_kwargs)
+    else:
+        Image.fromarray(rgba, 'RGBA').save(path, format='png', **pil_kwargs)

@@ -20,9 +20,17 @@ PNG_COMPRESS_LEVEL = 3       # zlib level of the PNG: half the time of 6, the sa
 DPI = 110
 
 
-def _figure(plt, n):
-    """``n`` stacked panels sharing x, 10 in wide, placed by :func:`_margins`."""
-    fig, axes = plt.subplots(n, 1, figsize=(10, 2.3 * n), sharex=True)
+def _figure(n):
+    """``n`` stacked panels sharing x, 10 in wide, placed by :func:`_margins`.
+
+    A bare ``Figure`` on an Agg canvas: no pyplot (no figure manager, nothing global to
+    close, and ``matplotlib.pyplot`` is not imported).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(10, 2.3 * n), dpi=DPI)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(n, 1, sharex=True)
     _margins(fig)
     return fig, axes
 
@@ -44,8 +52,8 @@ def _margins(fig):
                         top=1 - m['top'] / h, hspace=m['gap'] / height)
 
 
-def _finish(plt, fig, axes, path, title):
-    """Grid, legends (where a panel has labels), title; save the PNG at ``path``.
+def _finish(fig, axes, path, title):
+    """Grid, legends (where a panel has labels), title; save the image at ``path``.
 
     The layout is fixed (:func:`_margins`) rather than ``tight_layout``, which measures every
     tick label by drawing the figure once more before ``savefig`` draws it.
@@ -56,12 +64,8 @@ def _finish(plt, fig, axes, path, title):
             ax.legend(fontsize=7, loc='upper right')
     if title:
         axes[0].set_title(title)
-    path = Path(path)
-    try:
-        save_figure(fig, path, dpi=DPI, pil_kwargs={'compress_level': PNG_COMPRESS_LEVEL})
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, Path(path), dpi=DPI, opaque_png=True,
+                       pil_kwargs={'compress_level': PNG_COMPRESS_LEVEL})
 
 
 def run_extremes(starts, y):
@@ -113,10 +117,9 @@ def plot_runs(runs, path, title=''):
     Panels: speed; wheel/fuel/battery power; SoC (when present); cumulative energy [MJ].
     Returns the path.
     """
-    plt = _pyplot()
     has_soc = any('soc' in out for _, out in runs)
     n = 4 if has_soc else 3
-    fig, axes = _figure(plt, n)
+    fig, axes = _figure(n)
     ax_v, ax_p, *rest = axes
     ax_e = rest[-1]
     for label, out in runs:
@@ -139,7 +142,7 @@ def plot_runs(runs, path, title=''):
     ax_e.set_xlabel('time [s]')
     if has_soc:
         rest[0].set_ylabel('SoC [-]')
-    return _finish(plt, fig, axes, path, title)
+    return _finish(fig, axes, path, title)
 
 
 def plot_evaluation(series, path, title=''):
@@ -150,11 +153,10 @@ def plot_evaluation(series, path, title=''):
     the cumulative energies already integrated over every interval (``fuel_energy_j``,
     ``battery_energy_j``, ``metabolic_energy_j``, ``wheel_energy_j``). Returns the path.
     """
-    plt = _pyplot()
     state_keys = [k for k in ('soc', 'soc_measured', 'equivalence_factor', 'fatigue')
                   if k in series and np.isfinite(series[k]).any()]
     n = 4 if state_keys else 3
-    fig, axes = _figure(plt, n)
+    fig, axes = _figure(n)
     t = series['t_s'] - series['t_s'][0]
     _line(axes[0], t, series['speed_mps'] * 3.6, lw=0.8)
     axes[0].set_ylabel('speed [km/h]')
@@ -171,4 +173,4 @@ def plot_evaluation(series, path, title=''):
             _line(axes[-1], t, series[key] / 1e6, lw=0.9, label=key.replace('_energy_j', ''))
     axes[-1].set_ylabel('cumulative [MJ]')
     axes[-1].set_xlabel('time since start [s]')
-    return _finish(plt, fig, axes, path, title)
+    return _finish(fig, axes, path, title)
