@@ -51,9 +51,10 @@ def rows(arrays):
 
 
 def blocks(arrays):
-    """The rows of :func:`rows` as successive byte strings of about :data:`BLOCK_VALUES` values.
+    """The rows of :func:`rows` in pieces of about :data:`BLOCK_VALUES` values.
 
-    For writing without joining them (``file.writelines``); requires orjson.
+    Bytes-like uint8 arrays, for writing without joining them (``file.writelines``);
+    requires orjson.
     """
     k = len(arrays)
     n = len(arrays[0]) if k else 0
@@ -70,7 +71,7 @@ def blocks(arrays):
 
 
 def _block(table):
-    """CSV rows of one C-contiguous 2-D float64 block (bytes-like)."""
+    """CSV rows of one C-contiguous 2-D float64 block (a uint8 array: bytes-like)."""
     n, k = table.shape
     flat = table.reshape(-1)
     buf = bytearray(orjson.dumps(flat, option=orjson.OPT_SERIALIZE_NUMPY))   # [v,v,...,v]
@@ -97,5 +98,6 @@ def _block(table):
             at = starts[sel]
             for i, ch in enumerate(word.ljust(4, b'\0')):
                 body[at + i] = ch
-    del body                                        # (releases buf's buffer export)
-    return buf.translate(None, b'\0')
+    # numpy's boolean selection runs without the GIL (bytearray.translate, 30 % less CPU,
+    # holds it: the main thread, reading the bag, would wait for it)
+    return body[body != 0]
