@@ -40,7 +40,7 @@ def header(names):
 
 
 def rows(arrays):
-    """CSV rows (bytes, one ``\\n``-terminated line per row) of equal-length float columns.
+    """The CSV lines of equal-length float columns as bytes, each ending in a newline.
 
     ``arrays`` a sequence of 1-D arrays (converted to float64). Returns None when orjson is
     not importable.
