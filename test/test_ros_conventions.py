@@ -23,7 +23,9 @@ PYPI_MODULES = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml',
                 'cantools': 'python3-cantools-pip', 'rosbags': 'python3-rosbags-pip',
                 'fitdecode': None, 'pyarrow': None, 'tqdm': None, 'asammdf': None,
                 'distributed': None, 'dask': None, 'bokeh': None, 'fsspec': None,
-                'numba': None}     # numba: optional accelerator of the hybrid EMS loop
+                'numba': None,     # numba: optional accelerator of the hybrid EMS loop
+                'orjson': None,    # optional accelerator of the CSV text (pyarrow's fallback)
+                'PIL': None}       # Pillow: installed with matplotlib (writes its PNGs)
 
 
 def _imports(*roots):
