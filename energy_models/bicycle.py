@@ -346,9 +346,11 @@ class Ebike(Bicycle):
             as_values(speed_mps, ops(speed_mps)) / self.wheel_radius_m
         return self.motor_ratio * base
 
-    def _motor_limits(self, p_req, v, omega_m):
-        """Motor mechanical power after the speed/power cap and the torque envelope (2.37)."""
-        xp = ops(p_req, omega_m)
+    def _motor_limits(self, p_req, v, omega_m, xp):
+        """Motor mechanical power after the speed/power cap and the torque envelope (2.37).
+
+        ``xp``: the namespace of the values (:func:`ops`).
+        """
         cap = xp.minimum(p_req, self.assist_limit(v))
         t_max = self.motor.max_torque(omega_m)
         t_req = xp.where(omega_m > 0, cap / xp.where(omega_m > 0, omega_m, 1.0), 0.0)
@@ -356,18 +358,20 @@ class Ebike(Bicycle):
         p = xp.where(omega_m > 0, t * omega_m, 0.0)
         return p, t, (t < t_req), cap < p_req
 
-    def _electric(self, torque, omega_m):
+    def _electric(self, torque, omega_m, xp):
         on = torque > 0
-        return ops(torque).where(on, self.motor.electric_power(torque, omega_m), 0.0)
+        return xp.where(on, self.motor.electric_power(torque, omega_m), 0.0)
 
-    def _split(self, u, p_dem, v, omega_gear, active):
-        """Motor and rider power for rider share u (2.61)/(2.62) within the limits."""
+    def _split(self, u, p_dem, v, omega_gear, active, xp):
+        """Motor and rider power for rider share u (2.61)/(2.62) within the limits.
+
+        ``xp``: the namespace of the values (:func:`ops`; a float u with arrays is numpy's).
+        """
         omega_m = self.motor_speed(v, omega_gear)
-        xp = ops(p_dem, u)
         p_req = xp.where(active & (u < 1.0), (1.0 - u) * p_dem, 0.0)
         if self.require_pedalling:
             p_req = xp.where(u > 0, p_req, 0.0)
-        p_m, t_m, t_clip, capped = self._motor_limits(p_req, v, omega_m)
+        p_m, t_m, t_clip, capped = self._motor_limits(p_req, v, omega_m, xp)
         return p_m, p_dem - p_m, t_m, omega_m, t_clip, capped
 
     def assist_power(self, rider_power_w, speed_mps, cadence_radps=None):
@@ -381,7 +385,7 @@ class Ebike(Bicycle):
         w = (np.full(np.shape(v), self.cyclist.omega_ref) if cadence_radps is None
              else np.asarray(cadence_radps, dtype=float))
         omega_m = self.motor_speed(v, w)
-        p_m, _, _, _ = self._motor_limits((1.0 - u) / u * p, v, omega_m)
+        p_m, _, _, _ = self._motor_limits((1.0 - u) / u * p, v, omega_m, np)
         return np.where(p > 0, p_m, 0.0)
 
     def _choose_levels(self, p_dem, v, omega_gear, active):
@@ -398,11 +402,11 @@ class Ebike(Bicycle):
         chosen = levels[0] if self.objective == 'metabolic' else levels[-1]
         best, found = np.inf, False
         for u in levels:
-            p_m, p_c, t_m, omega_m, _, _ = self._split(u, p_dem, v, omega_gear, active)
+            p_m, p_c, t_m, omega_m, _, _ = self._split(u, p_dem, v, omega_gear, active, xp)
             if self.objective == 'metabolic':
                 omega_c = xp.where(p_c > 0, omega_gear, 0.0)
                 cost = (self.cyclist.metabolic_power(p_c, omega_c)
-                        + self.zeta * self._electric(t_m, omega_m))
+                        + self.zeta * self._electric(t_m, omega_m, xp))
                 better = cost < best
                 chosen = xp.where(better, u, chosen)
                 best = xp.where(better, cost, best)
@@ -412,15 +416,15 @@ class Ebike(Bicycle):
                 found = found | ok
         return chosen
 
-    def _assist(self, iv, p_dem, omega_gear, soc_start, measured_rider):
+    def _assist(self, iv, p_dem, omega_gear, soc_start, measured_rider, xp):
         v = iv.speed_mps
         active = (v > 0) & (p_dem > 0) & (soc_start >= self.battery.soc_min)
         u = self._choose_levels(p_dem, v, omega_gear, active)
         if measured_rider is None:
-            p_m, p_c, t_m, omega_m, t_clip, capped = self._split(u, p_dem, v, omega_gear, active)
+            p_m, p_c, t_m, omega_m, t_clip, capped = self._split(u, p_dem, v, omega_gear, active,
+                                                                 xp)
         else:
             p_c_meas, has = measured_rider
-            xp = ops(p_dem)
             omega_m = self.motor_speed(v, omega_gear)
             ok = (v > 0) & (soc_start >= self.battery.soc_min)
             law = xp.where(u > 0, (1.0 - u) / xp.where(u > 0, u, 1.0) * p_c_meas, p_dem)
@@ -428,7 +432,7 @@ class Ebike(Bicycle):
                            xp.where(active & (u < 1.0), (1.0 - u) * p_dem, 0.0))
             if self.require_pedalling:
                 req = xp.where(u > 0, req, 0.0)
-            p_m, t_m, t_clip, capped = self._motor_limits(req, v, omega_m)
+            p_m, t_m, t_clip, capped = self._motor_limits(req, v, omega_m, xp)
             p_c = xp.where(has, p_c_meas, p_dem - p_m)
         return u, p_m, p_c, t_m, omega_m, t_clip, capped
 
@@ -449,20 +453,20 @@ class Ebike(Bicycle):
         soc0 = float(state.soc)
         n = len(iv)
         res = self._assist(iv, p_dem, omega_gear, soc0 if xp is not np else np.full(n, soc0),
-                           measured_rider)
-        p_el = self._electric(res[3], res[4])
+                           measured_rider, xp)
+        p_el = self._electric(res[3], res[4], xp)
         p_l = p_el + self.aux_power_w
         bo, soc = self.battery.simulate(p_l, iv.dt_s, soc0)
         low = bo['soc_start'] < self.battery.soc_min
         if xp.any(low):             # SoC left the window: no assistance from there on
-            res = self._assist(iv, p_dem, omega_gear, bo['soc_start'], measured_rider)
-            p_el = self._electric(res[3], res[4])
+            res = self._assist(iv, p_dem, omega_gear, bo['soc_start'], measured_rider, xp)
+            p_el = self._electric(res[3], res[4], xp)
             p_l = p_el + self.aux_power_w
             bo, soc = self.battery.simulate(p_l, iv.dt_s, soc0)
         u, p_m, p_c, t_m, omega_m, t_clip, capped = res
         p_c_est = p_c
         if measured_rider is not None:       # the estimate stays independent of the meter
-            p_c_est = self._assist(iv, p_dem, omega_gear, bo['soc_start'], None)[2]
+            p_c_est = self._assist(iv, p_dem, omega_gear, bo['soc_start'], None, xp)[2]
         source = _source(xp, n)
         p_bat = iv.measured.get('battery_power_w')
         if p_bat is not None:

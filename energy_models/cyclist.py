@@ -142,22 +142,36 @@ def check_cyclist(values):
 def delta_efficiency(omega_c, e_ref=0.25, slope=0.007, omega_ref=90 * RPM):
     """Net efficiency e_h(ω_c) of (2.63), linear in cadence, clipped to [0.05, 0.45] [-]."""
     xp = ops(omega_c)
-    return xp.clip(e_ref + slope * (as_values(omega_c, xp) - omega_ref), 0.05, 0.45)
+    return _delta_efficiency(as_values(omega_c, xp), xp, e_ref, slope, omega_ref)
+
+
+def _delta_efficiency(w, xp, e_ref, slope, omega_ref):
+    """:func:`delta_efficiency` of cadence values ``w`` of the namespace ``xp``."""
+    return xp.clip(e_ref + slope * (w - omega_ref), 0.05, 0.45)
 
 
 def freewheel_power(omega_c, rest_power_w=105.0, k0=0.188):
     """P_h,0(ω_c) = P_rest + k_0 ω_c³ [W]: metabolic power of zero-work pedalling (2.63)."""
-    w = abs(as_values(omega_c, ops(omega_c)))
-    return rest_power_w + k0 * w ** 3
+    return _freewheel_power(as_values(omega_c, ops(omega_c)), rest_power_w, k0)
+
+
+def _freewheel_power(w, rest_power_w, k0):
+    """:func:`freewheel_power` of cadence values ``w`` (floats or an array)."""
+    return rest_power_w + k0 * abs(w) ** 3
 
 
 def metabolic_power(p_c, omega_c, e_ref=0.25, slope=0.007, omega_ref=90 * RPM,
                     rest_power_w=105.0, k0=0.188):
     """P_h = P_c / e_h(ω_c) + P_h,0(ω_c) [W] (2.63); negative P_c counts as 0."""
-    xp = ops(p_c)
-    p = xp.maximum(as_values(p_c, xp), 0.0)
-    return (p / delta_efficiency(omega_c, e_ref, slope, omega_ref)
-            + freewheel_power(omega_c, rest_power_w, k0))
+    xp = ops(p_c, omega_c)
+    return _metabolic_power(xp.maximum(as_values(p_c, xp), 0.0), as_values(omega_c, xp), xp,
+                            e_ref, slope, omega_ref, rest_power_w, k0)
+
+
+def _metabolic_power(p, w, xp, e_ref, slope, omega_ref, rest_power_w, k0):
+    """(2.63) for rider power values p ≥ 0 and cadence values w of the namespace ``xp``."""
+    return (p / _delta_efficiency(w, xp, e_ref, slope, omega_ref)
+            + _freewheel_power(w, rest_power_w, k0))
 
 
 def gross_efficiency(p_c, p_h):
@@ -167,7 +181,12 @@ def gross_efficiency(p_c, p_h):
 
 def oxygen_uptake_lpmin(p_h, o2_energy_jpl=O2_ENERGY_JPL):
     """V̇O₂ [L/min] from metabolic power (2.58): P_h / (energy per litre of O₂) × 60."""
-    return 60.0 * as_values(p_h, ops(p_h)) / o2_energy_jpl
+    return _oxygen_uptake_lpmin(as_values(p_h, ops(p_h)), o2_energy_jpl)
+
+
+def _oxygen_uptake_lpmin(p_h, o2_energy_jpl):
+    """:func:`oxygen_uptake_lpmin` of metabolic power values (floats or an array)."""
+    return 60.0 * p_h / o2_energy_jpl
 
 
 # ----------------------------------------------------------------- recursions
@@ -181,7 +200,12 @@ def linear_recurrence(a, b, x0):
     interval it is exactly a_0 x_0 + b_0, which is what the online path computes (floats
     a, b: one interval, (x_1, x_1)).
     """
-    if ops(a, b) is not np:
+    return _linear_recurrence(a, b, x0, ops(a, b))
+
+
+def _linear_recurrence(a, b, x0, xp):
+    """:func:`linear_recurrence` with the namespace ``xp`` of ``a`` and ``b`` known."""
+    if xp is not np:
         x = a * x0 + b
         return x, x
     big_a = np.array(a, dtype=float)
@@ -202,7 +226,12 @@ def linear_recurrence(a, b, x0):
 def tau_skiba(d_cp_w):
     """Skiba 2012 W′ recovery time constant τ = 546 e^(-0.01 D_CP) + 316 [s]."""
     xp = ops(d_cp_w)
-    return 546.0 * xp.exp(-0.01 * as_values(d_cp_w, xp)) + 316.0
+    return _tau_skiba(as_values(d_cp_w, xp), xp)
+
+
+def _tau_skiba(d, xp):
+    """:func:`tau_skiba` of D_CP values ``d`` of the namespace ``xp``."""
+    return 546.0 * xp.exp(-0.01 * d) + 316.0
 
 
 def tau_bartram(d_cp_w):
@@ -237,12 +266,16 @@ def running_dcp(p_w, dt_s, cp_w, work0_j=0.0, time0_s=0.0):
 def wbal_differential(p_w, dt_s, cp_w, w_prime_j, wbal0_j):
     """Skiba 2015 differential W′bal [J] at the end of each interval, and the last value."""
     xp = ops(p_w, dt_s)
-    p = as_values(p_w, xp)
+    return _wbal_differential(as_values(p_w, xp), dt_s, cp_w, w_prime_j, wbal0_j, xp)
+
+
+def _wbal_differential(p, dt_s, cp_w, w_prime_j, wbal0_j, xp):
+    """:func:`wbal_differential` of power values ``p`` of the namespace ``xp``."""
     above = p >= cp_w
     # deficit D = W′ - W′bal: D⁺ = D + (P - CP) Δt above CP, D e^(-(CP-P) Δt / W′) below
     a = xp.where(above, 1.0, xp.exp(-(cp_w - p) * dt_s / w_prime_j))
     b = xp.where(above, (p - cp_w) * dt_s, 0.0)
-    deficit, last = linear_recurrence(a, b, w_prime_j - wbal0_j)
+    deficit, last = _linear_recurrence(a, b, w_prime_j - wbal0_j, xp)
     return w_prime_j - deficit, w_prime_j - last
 
 
@@ -252,11 +285,16 @@ def wbal_integral(p_w, dt_s, cp_w, w_prime_j, wbal0_j, tau_s):
     Expended E = W′ - W′bal: E⁺ = E e^(-Δt/τ) + max(P - CP, 0) τ (1 - e^(-Δt/τ)).
     """
     xp = ops(p_w, dt_s)
-    p = as_values(p_w, xp)
-    x = -as_values(dt_s, xp) / tau_s
+    return _wbal_integral(as_values(p_w, xp), as_values(dt_s, xp), cp_w, w_prime_j, wbal0_j,
+                          tau_s, xp)
+
+
+def _wbal_integral(p, dt, cp_w, w_prime_j, wbal0_j, tau_s, xp):
+    """:func:`wbal_integral` of power and duration values of the namespace ``xp``."""
+    x = -dt / tau_s
     a = xp.exp(x)
     b = xp.maximum(p - cp_w, 0.0) * tau_s * -xp.expm1(x)     # 1 - a without cancellation
-    expended, last = linear_recurrence(a, b, w_prime_j - wbal0_j)
+    expended, last = _linear_recurrence(a, b, w_prime_j - wbal0_j, xp)
     return w_prime_j - expended, w_prime_j - last
 
 
@@ -266,7 +304,12 @@ def fatigue_rate(excess_w, span_w, w_prime_j):
     x = Π_c - CP ≥ 0 (power-equivalent force excess), D = P_max - CP. k_fat(0) = 0.
     """
     xp = ops(excess_w)
-    x = xp.clip(as_values(excess_w, xp), 0.0, span_w / math.e)
+    return _fatigue_rate(as_values(excess_w, xp), span_w, w_prime_j, xp)
+
+
+def _fatigue_rate(excess, span_w, w_prime_j, xp):
+    """:func:`fatigue_rate` of excess values of the namespace ``xp``."""
+    x = xp.clip(excess, 0.0, span_w / math.e)
     return xp.where(x > 0, x * xp.log(span_w / xp.where(x > 0, x, 1.0)), 0.0) / w_prime_j
 
 
@@ -336,12 +379,15 @@ class Cyclist:
 
     def fatigue_coefficients(self, pi_c, dt_s):
         """(a, b) of ξ⁺ = a ξ + b on each interval (exact solution of (2.65) in ξ_h)."""
-        xp = ops(pi_c, dt_s)
+        return self._fatigue_coefficients(pi_c, dt_s, ops(pi_c, dt_s))
+
+    def _fatigue_coefficients(self, pi_c, dt_s, xp):
+        """:meth:`fatigue_coefficients` with the namespace ``xp`` of the values known."""
         span = self.p_max_w - self.cp_w
         fat = pi_c >= self.cp_w
-        k_fat = fatigue_rate(pi_c - self.cp_w, span, self.w_prime_j)
+        k_fat = _fatigue_rate(pi_c - self.cp_w, span, self.w_prime_j, xp)
         if self.recovery_model == 'skiba':
-            k_rec = 1.0 / tau_skiba(xp.maximum(self.cp_w - pi_c, 0.0))
+            k_rec = 1.0 / _tau_skiba(xp.maximum(self.cp_w - pi_c, 0.0), xp)
         else:
             k_rec = self.recovery_rate_per_s if xp is not np else np.full(
                 np.shape(pi_c), self.recovery_rate_per_s)
@@ -362,10 +408,11 @@ class Cyclist:
         p = xp.maximum(as_values(p_c, xp), 0.0)
         w = as_values(omega_c, xp)
         dt = as_values(dt_s, xp)
-        p_h = self.metabolic_power(p, w)
+        p_h = _metabolic_power(p, w, xp, self.e_ref, self.e_slope, self.omega_ref,
+                               self.rest_power_w, self.k0)
         force, pi_c = self._forces(p, w, xp)
-        a, b = self.fatigue_coefficients(pi_c, dt)
-        xi, xi_last = linear_recurrence(a, b, state['fatigue'])
+        a, b = self._fatigue_coefficients(pi_c, dt, xp)
+        xi, xi_last = _linear_recurrence(a, b, state['fatigue'], xp)
         xi = xp.clip(xi, 0.0, 1.0)
         span = self.p_max_w - self.cp_w
         pi_max = self.p_max_w - xi * span          # F_c,max as power equivalent
@@ -377,7 +424,7 @@ class Cyclist:
         out = dict(
             cyclist_power_w=p, cadence_radps=w, metabolic_power_w=p_h,
             gross_efficiency=xp.where(p_h > 0, p / p_h, 0.0),
-            oxygen_uptake_lpmin=oxygen_uptake_lpmin(p_h, self.o2_energy_jpl),
+            oxygen_uptake_lpmin=_oxygen_uptake_lpmin(p_h, self.o2_energy_jpl),
             pedal_force_n=force, fatigue=xi,
             max_pedal_force_n=pi_max * (1.0 / (self.crank_length_m * self.omega_ref)),
             exhausted=(pi_c > self.cp_w) & (pi_max <= pi_c))
@@ -386,10 +433,12 @@ class Cyclist:
             if model != self.wbal_model and model not in models:
                 continue
             if model == 'differential':
-                wb, new[key] = wbal_differential(p, dt, self.cp_w, self.w_prime_j, state[key])
+                wb, new[key] = _wbal_differential(p, dt, self.cp_w, self.w_prime_j, state[key],
+                                                  xp)
             else:
-                tau = tau_skiba(d_cp) if model == 'integral' else tau_bartram(d_cp)
-                wb, new[key] = wbal_integral(p, dt, self.cp_w, self.w_prime_j, state[key], tau)
+                tau = _tau_skiba(d_cp, xp) if model == 'integral' else tau_bartram(d_cp)
+                wb, new[key] = _wbal_integral(p, dt, self.cp_w, self.w_prime_j, state[key], tau,
+                                              xp)
             out[out_key] = wb
             if model == self.wbal_model:
                 chosen = wb

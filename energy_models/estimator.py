@@ -64,9 +64,11 @@ class Status(enum.IntEnum):
 
 
 _COUNTER = {s: s.name.lower() for s in Status}     # status -> its counter's name
+_OK = Status.OK
+_INF = math.inf
 
 
-@dataclass
+@dataclass(slots=True)
 class StepResult:
     """Outcome of :meth:`OnlineEstimator.step`: status, outputs (floats) or None, message."""
 
@@ -178,21 +180,32 @@ class OnlineEstimator:
         if slope_rad.__class__ is not float:
             slope_rad = float(slope_rad) if slope_rad is not None else 0.0
         alpha = slope_rad if math.isfinite(slope_rad) else 0.0
-        status, msg, prev = self._admit(t, v, alpha)
-        if status is not Status.OK:     # _admit returns the members themselves
-            if status is Status.TIME_JUMP:
-                self._rest(prev)
-            return StepResult(status, message=msg)
         st = self.state
+        t0 = st.last_t
+        # the common case (finite speed in range, stamp in order within the gap) as _admit
+        # would decide it, without its call and tuple; anything else goes through _admit
+        if t0 is not None and 0.0 <= v <= self.max_speed_mps and v < _INF \
+                and 0.0 < t - t0 <= self.max_gap_s and -MAX_STAMP_S <= t <= MAX_STAMP_S:
+            v0, a0 = st.last_v, st.last_slope
+            st.last_t, st.last_v, st.last_slope = t, v, alpha
+            counters = st.counters
+            counters['ok'] = counters.get('ok', 0) + 1
+        else:
+            status, msg, prev = self._admit(t, v, alpha)
+            if status is not Status.OK:     # _admit returns the members themselves
+                if status is Status.TIME_JUMP:
+                    self._rest(prev)
+                return StepResult(status, None, msg)
+            t0, v0, a0 = prev
         meas = {k: float(x) for k, x in measured.items() if x is not None} \
             if measured else None
         # the chain of the batch path on Python floats (energy_models.elementwise)
-        x, st.powertrain = self.powertrain.run(
-            one_interval(prev[0], prev[1], prev[2], t, v, alpha, meas), st.powertrain)
+        x, st.powertrain = self.powertrain.run(one_interval(t0, v0, a0, t, v, alpha, meas),
+                                               st.powertrain)
         if st.totals is None:
             st.totals = {}
         accumulate_one(st.totals, x)
-        return StepResult(Status.OK, x)
+        return StepResult(_OK, x, '')
 
     def step_many(self, t_s, speed_mps, slope_rad=None, measured=None):
         """Feed several samples at once: the same result as :meth:`step` on each in turn.
