@@ -93,15 +93,25 @@ def accumulate_one(run, x):
     dt = x['dt_s']
     wp = x['wheel_power_w'] * dt
     get = run.get
-    for k, v in (('duration_s', dt), ('distance_m', x['speed_mps'] * dt), ('intervals', 1),
-                 ('traction_energy_j', wp if wp > 0 else 0.0),
-                 ('braking_energy_j', wp if wp < 0 else 0.0)):
-        old = get(k)
-        run[k] = v if old is None else old + v
+    if _BASE <= run.keys():         # every interval after the first: the five totals exist
+        run['duration_s'] += dt
+        run['distance_m'] += x['speed_mps'] * dt
+        run['intervals'] += 1
+        run['traction_energy_j'] += wp if wp > 0 else 0.0
+        run['braking_energy_j'] += wp if wp < 0 else 0.0
+    else:
+        for k, v in (('duration_s', dt), ('distance_m', x['speed_mps'] * dt), ('intervals', 1),
+                     ('traction_energy_j', wp if wp > 0 else 0.0),
+                     ('braking_energy_j', wp if wp < 0 else 0.0)):
+            old = get(k)
+            run[k] = v if old is None else old + v
     for name, powers in energy:
-        v = 0.0
-        for power in powers:
-            v = v + x[power] * dt
+        if len(powers) == 1:
+            v = 0.0 + x[powers[0]] * dt
+        else:
+            v = 0.0
+            for power in powers:
+                v = v + x[power] * dt
         old = get(name)
         run[name] = v if old is None else old + v
     for flag in flags:
@@ -131,6 +141,8 @@ def _plan(keys):
 _PLANS = {}     # output names of an interval -> _plan
 _LAST = (None, None)    # the names and plan of the last call
 _COUNTED = FLAG_COUNTS + EVENT_COUNTS
+_BASE = frozenset(('duration_s', 'distance_m', 'intervals', 'traction_energy_j',
+                   'braking_energy_j'))
 _EXTREMA = tuple((key, key + '_min', key + '_max') for key in ('soc', 'fatigue'))
 
 

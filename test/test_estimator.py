@@ -248,3 +248,56 @@ def test_running_totals_follow_the_output_names_of_each_interval():
         assert run == want and list(run) == list(want)
     assert 'metabolic_energy_j' in runs[0] and 'fuel_energy_j' not in runs[0]
     assert runs[1]['fuel_energy_j'] > 0 and 'fatigue_max' not in runs[1]
+
+
+def test_step_guard_fast_path_decides_as_the_full_guard():
+    """step's in-order fast path and the full guard (_admit) give the same status everywhere.
+
+    Samples on every edge the fast path tests (speed at 0 and at the limit, just above it,
+    an infinite speed under an infinite limit, a step of exactly max_gap_s and just over,
+    stamps at ±MAX_STAMP_S, a repeat): each status, the counters and the last sample of
+    stepping equal those of the full guard called on the same samples.
+    """
+    from energy_models.profile import MAX_STAMP_S
+    inf = float('inf')
+    cases = {70.0: [(0.0, 1.0), (1.0, 0.0), (2.0, 70.0), (3.0, 70.0000001), (7.0, 3.0),
+                    (12.0000001, 3.0), (14.0, inf), (14.0, 2.0), (15.0, float('nan')),
+                    (16.0, 1.0), (16.0, 1.0), (15.5, 1.0), (-MAX_STAMP_S, 1.0),
+                    (-MAX_STAMP_S + 1.0, 1.0),
+                    (MAX_STAMP_S, 1.0), (MAX_STAMP_S * 1.5, 1.0)],
+             inf: [(0.0, 1.0), (1.0, inf), (2.0, 1e5), (3.0, 1.0)]}
+    statuses = {}
+    for vmax, samples in cases.items():
+        est, ref = (OnlineEstimator(powertrain('bev_compact'), max_gap_s=5.0,
+                                    max_speed_mps=vmax) for _ in range(2))
+        statuses[vmax] = []
+        for t, v in samples:
+            got = est.step(t, v).status
+            assert got is ref._admit(t, v, 0.0)[0], (t, v)
+            statuses[vmax].append(got)
+        assert est.state.counters == ref.state.counters
+        assert (est.state.last_t, est.state.last_v) == (ref.state.last_t, ref.state.last_v)
+    assert statuses[70.0] == [Status.FIRST, Status.OK, Status.OK, Status.BAD_SPEED, Status.OK,
+                              Status.TIME_JUMP, Status.BAD_SPEED, Status.OK, Status.BAD_SPEED,
+                              Status.OK, Status.BAD_STAMP, Status.BAD_STAMP, Status.TIME_JUMP,
+                              Status.OK, Status.TIME_JUMP,
+                              Status.BAD_STAMP]
+    assert statuses[inf] == [Status.FIRST, Status.BAD_SPEED, Status.OK, Status.OK]
+
+
+def test_running_totals_added_into_partial_totals():
+    """accumulate_one into running totals that lack some of the base totals (an old state
+    file) equals add_totals, and into complete ones too (the in-place path)."""
+    from energy_models import summary as sm
+    pt = powertrain('bev_compact')
+    t, v, s = cycle('udds')
+    out = simulate(pt, t[:50], v[:50], s[:50]).outputs
+    xs = [{key: a[k].item() for key, a in out.items()} for k in range(len(out['dt_s']))]
+    for start in ({'duration_s': 10.0, 'braking_energy_j': -5.0}, {}):
+        run, want = dict(start), dict(start)
+        for x in xs:
+            sm.accumulate_one(run, x)
+            want = sm.add_totals(want, sm.totals_one(x))
+        assert run == want
+        assert run['intervals'] == len(xs)
+    assert run['duration_s'] == pytest.approx(t[49] - t[0])
