@@ -358,15 +358,17 @@ class Ebike(Bicycle):
         p = xp.where(omega_m > 0, t * omega_m, 0.0)
         return p, t, (t < t_req), cap < p_req
 
-    def _electric(self, torque, omega_m, xp):
+    def _electric(self, torque, omega_m, xp=None):
         on = torque > 0
-        return xp.where(on, self.motor.electric_power(torque, omega_m), 0.0)
+        return (xp or ops(torque)).where(on, self.motor.electric_power(torque, omega_m), 0.0)
 
-    def _split(self, u, p_dem, v, omega_gear, active, xp):
+    def _split(self, u, p_dem, v, omega_gear, active, xp=None):
         """Motor and rider power for rider share u (2.61)/(2.62) within the limits.
 
-        ``xp``: the namespace of the values (:func:`ops`; a float u with arrays is numpy's).
+        ``xp``: the namespace of the values when the caller has it (:func:`ops`).
         """
+        if xp is None:
+            xp = ops(p_dem, u)
         omega_m = self.motor_speed(v, omega_gear)
         p_req = xp.where(active & (u < 1.0), (1.0 - u) * p_dem, 0.0)
         if self.require_pedalling:

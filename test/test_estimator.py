@@ -286,8 +286,11 @@ def test_step_guard_fast_path_decides_as_the_full_guard():
 
 
 def test_running_totals_added_into_partial_totals():
-    """accumulate_one into running totals that lack some of the base totals (an old state
-    file) equals add_totals, and into complete ones too (the in-place path)."""
+    """accumulate_one into totals lacking some base totals equals add_totals.
+
+    Running totals from an old state file may lack some of the five base totals: they are
+    added as add_totals would, and into complete ones by the in-place path.
+    """
     from energy_models import summary as sm
     pt = powertrain('bev_compact')
     t, v, s = cycle('udds')
