@@ -14,7 +14,8 @@ import numpy as np
 
 from nodes.can import fixedcols
 from nodes.can import textscan as ts
-from nodes.can.textlog import blocks, concat_rows, fast_rows, int_channels, merge, slow_lines
+from nodes.can.textlog import (
+    concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
 
 _TRIGGER = re.compile(r'begin\s+triggerblock\s+\w+\s+(?P<datetime_string>.+)', re.IGNORECASE)
 _START = re.compile(r'^\d+\.\d+\s+Start of measurement')
@@ -247,12 +248,14 @@ def read_blocks(data, report):
     hex_base = state.converted_base == 16
     if not hex_base:
         report.variant = 'Vector ASC (base dec)'
-    for first, lines in blocks(data):
+
+    def parse(k, lines):
+        if not hex_base:
+            return None, np.zeros(len(lines), dtype=bool)
+        return _fast(lines, state.header_used if k == 0 else 0)
+
+    for first, lines, (rows, ok) in parsed_blocks(data, parse):
         skip = state.header_used if first == 0 else 0
-        if hex_base:
-            rows, ok = _fast(lines, skip)
-        else:
-            rows, ok = None, np.zeros(len(lines), dtype=bool)
         base_start = state.start_time
         state.changes = []
         slow_idx = np.flatnonzero(~ok)

@@ -28,7 +28,7 @@ from nodes.can import fixedcols
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
 from nodes.can.textlog import (
-    blocks, channel_values, concat_rows, fast_rows, merge, slow_lines)
+    channel_values, concat_rows, fast_rows, merge, parsed_blocks, slow_lines)
 
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_BUSERROR = 0x00000080
@@ -219,8 +219,7 @@ def read_blocks(data, report):
     """Yield :class:`~nodes.can.textlog.Block` of a candump log given as bytes."""
     report.format = 'candump'
     variants, console_only = set(), True
-    for first, lines in blocks(data):
-        rows, ok = _fast(lines)
+    for first, lines, (rows, ok) in parsed_blocks(data, lambda k, lines: _fast(lines)):
         if ok.any():
             variants.add('candump -l')
             console_only = False

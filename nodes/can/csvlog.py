@@ -15,7 +15,7 @@ import numpy as np
 from nodes.can import fixedcols
 from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
-from nodes.can.textlog import FastRows, blocks, concat_rows, fast_rows, merge, slow_lines
+from nodes.can.textlog import FastRows, concat_rows, fast_rows, merge, parsed_blocks, slow_lines
 
 _B64 = np.full(256, 255, dtype=np.uint8)
 for _i, _c in enumerate(b'ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/'):
@@ -227,23 +227,28 @@ def _b64_fields(buf, start, length, width, words=None):
 def read_blocks(data, report):
     """Yield :class:`~nodes.can.textlog.Block` of a python-can CSV log given as bytes."""
     report.format, report.variant = 'csv', 'python-can CSV'
-    for first, lines in blocks(data):
-        skip = 1 if first == 0 else 0
-        rows, ok = _columns(lines)
-        parts = [rows]
-        if skip:
-            ok[:skip] = True
-            if len(rows.line) and rows.line[0] < skip:
-                parts = [_drop_head(rows, skip)]
-        rest = np.flatnonzero(~ok)
-        if len(rest):
-            sub, good = _tokens(lines.subset(rest))
-            sub.line = rest[sub.line]
-            parts.append(sub)
-            ok[rest[good]] = True
+    for first, lines, (rows, ok) in parsed_blocks(data, _fast):
         slow_idx = np.flatnonzero(~ok)
         slow = slow_lines(lines, slow_idx, parse_line, report, first)
-        yield merge(concat_rows(parts), slow)
+        yield merge(rows, slow)
+
+
+def _fast(k, lines):
+    """numpy parse of block ``k`` (its first line, the header, skipped in block 0)."""
+    skip = 1 if k == 0 else 0
+    rows, ok = _columns(lines)
+    parts = [rows]
+    if skip:
+        ok[:skip] = True
+        if len(rows.line) and rows.line[0] < skip:
+            parts = [_drop_head(rows, skip)]
+    rest = np.flatnonzero(~ok)
+    if len(rest):
+        sub, good = _tokens(lines.subset(rest))
+        sub.line = rest[sub.line]
+        parts.append(sub)
+        ok[rest[good]] = True
+    return concat_rows(parts), ok
 
 
 def _drop_head(rows, skip):

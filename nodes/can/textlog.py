@@ -84,18 +84,115 @@ def concat_rows(parts):
     return FastRows(**out, data=data)
 
 
-def blocks(data, block_bytes=None):
-    """Yield ``(first line number, Lines)`` blocks of whole lines (numbers 0-based)."""
-    from nodes.can.textscan import Lines
+def spans(data, block_bytes=None):
+    """``[(start, end)]`` byte ranges of blocks of whole lines of about ``block_bytes``."""
     block_bytes = block_bytes or BLOCK_BYTES
-    pos, line, view = 0, 0, memoryview(data)
+    out, pos = [], 0
     while pos < len(data):
         end = data.find(b'\n', min(pos + block_bytes, len(data)) - 1)
         end = len(data) if end < 0 else end + 1
-        lines = Lines(view[pos:end])        # a view of the block: no copy
-        yield line, lines
-        line += lines.newlines
+        out.append((pos, end))
         pos = end
+    return out
+
+
+def blocks(data, block_bytes=None):
+    """Yield ``(first line number, Lines)`` blocks of whole lines (numbers 0-based)."""
+    for first, lines, _ in parsed_blocks(data, None, threads=1, block_bytes=block_bytes):
+        yield first, lines
+
+
+def reader_threads():
+    """Threads parsing blocks at once (1: the calling thread only).
+
+    :data:`READER_THREADS` when set, else the CPUs this process may run on
+    (``os.sched_getaffinity``), at most 4.
+    """
+    if READER_THREADS is not None:
+        return max(1, int(READER_THREADS))
+    import os
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(1, min(cpus, 4))
+
+
+#: Reader threads (None: one per CPU this process may use, see :func:`reader_threads`).
+READER_THREADS = None
+
+
+def parsed_blocks(data, parse, threads=None, block_bytes=None):
+    """Yield ``(first line number, Lines, parse(block index, Lines))`` in file order.
+
+    ``parse`` (None: no parse) must be a pure function of the block (numpy work, which
+    releases the GIL in its array loops): with ``threads`` > 1 (default
+    :func:`reader_threads`) the blocks are parsed by that many worker threads, at most
+    ``2 * threads`` blocks ahead of the consumer, and yielded in file order, so what the
+    consumer does with them in order (per-line parsing, bad-line counting with line numbers,
+    state carried from block to block) is the same as serially. An exception of ``parse``
+    is raised here, at its block.
+    """
+    from nodes.can.textscan import Lines
+    ranges = spans(data, block_bytes)
+    view = memoryview(data)
+    threads = reader_threads() if threads is None else threads
+    if parse is None or threads <= 1 or len(ranges) < 2:
+        line = 0
+        for k, (a, b) in enumerate(ranges):
+            lines = Lines(view[a:b])        # a view of the block: no copy
+            yield line, lines, None if parse is None else parse(k, lines)
+            line += lines.newlines
+        return
+    yield from _threaded(view, ranges, parse, min(threads, len(ranges)))
+
+
+def _threaded(view, ranges, parse, threads):
+    """:func:`parsed_blocks` with worker threads (see there)."""
+    import itertools
+    import threading
+    from nodes.can.textscan import Lines
+    n = len(ranges)
+    results = [None] * n
+    ready = [threading.Event() for _ in range(n)]
+    slots = threading.Semaphore(2 * threads)
+    tasks = itertools.count()
+    stop = threading.Event()
+
+    def work():
+        while True:
+            slots.acquire()
+            k = next(tasks)
+            if k >= n or stop.is_set():
+                return
+            try:
+                lines = Lines(view[ranges[k][0]:ranges[k][1]])
+                results[k] = (True, lines, parse(k, lines))
+            except BaseException as exc:  # noqa: BLE001 - raised in the consumer
+                results[k] = (False, exc, None)
+            ready[k].set()
+
+    workers = [threading.Thread(target=work, name=f'can-block-parser-{i}', daemon=True)
+               for i in range(threads)]
+    for w in workers:
+        w.start()
+    line = 0
+    try:
+        for k in range(n):
+            ready[k].wait()
+            good, lines, value = results[k]
+            results[k] = None
+            if not good:
+                raise lines
+            yield line, lines, value
+            line += lines.newlines
+            slots.release()
+    finally:
+        stop.set()
+        for _ in workers:
+            slots.release()
+        for w in workers:
+            w.join()
 
 
 def slow_lines(lines, indices, parse, report, first_line):

@@ -15,7 +15,8 @@ import numpy as np
 from nodes.can import fixedcols
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
-from nodes.can.textlog import blocks, concat_rows, fast_rows, int_channels, merge, slow_lines
+from nodes.can.textlog import (
+    concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
 
 _TYPES = {b'DT', b'FD', b'FB', b'FE', b'BI', b'RR'}
 _TYPE_CODES = np.array([np.frombuffer(t, '<u2')[0] for t in sorted(_TYPES)])
@@ -197,23 +198,32 @@ def read_blocks(data, report):
     report.format = 'trc'
     report.variant = f'TRC {state.version.replace("V", "").replace("_", ".")}'
     fast = state.version in ('V2_0', 'V2_1')
-    for first, lines in blocks(data):
+
+    def parse(k, lines):
+        return _fast(lines, state.header_used if k == 0 else 0, state, fast)
+
+    for first, lines, (rows, ok) in parsed_blocks(data, parse):
         skip = state.header_used if first == 0 else 0
-        ok = np.zeros(len(lines), dtype=bool)
-        parts = []
-        if fast:
-            for g in fixedcols.groups_from(lines, skip):
-                got = _group(g, state)
-                if got is not None:
-                    parts.append(got[0])
-                    ok[g.rows[got[1]]] = True
-            rest = np.flatnonzero(~ok)
-            rest = rest[rest >= skip]
-            if len(rest) and _classic_columns(state):
-                rows, good = _tokens(lines.subset(rest), state)
-                rows.line = rest[rows.line]
-                parts.append(rows)
-                ok[rest[good]] = True
         slow_idx = np.flatnonzero(~ok)
         slow = slow_lines(lines, slow_idx[slow_idx >= skip], state.parse, report, first)
-        yield merge(concat_rows(parts), slow)
+        yield merge(rows, slow)
+
+
+def _fast(lines, skip, state, fast):
+    """numpy parse of the data lines of a block (from line ``skip``) -> (FastRows, ok)."""
+    ok = np.zeros(len(lines), dtype=bool)
+    parts = []
+    if fast:
+        for g in fixedcols.groups_from(lines, skip):
+            got = _group(g, state)
+            if got is not None:
+                parts.append(got[0])
+                ok[g.rows[got[1]]] = True
+        rest = np.flatnonzero(~ok)
+        rest = rest[rest >= skip]
+        if len(rest) and _classic_columns(state):
+            rows, good = _tokens(lines.subset(rest), state)
+            rows.line = rest[rows.line]
+            parts.append(rows)
+            ok[rest[good]] = True
+    return concat_rows(parts), ok
