@@ -241,11 +241,12 @@ def _process_env(tmp):
 
 
 def _timed(cmd, env, cpu):
-    """Run ``cmd`` pinned to ``cpu``: (wall s, CPU s of the child, stdout) or raise."""
+    """Run ``cmd`` pinned to ``cpu`` (an int, or a set of CPUs): (wall s, CPU s, stdout)."""
+    cpus = {cpu} if isinstance(cpu, int) else set(cpu)
     before = os.times()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True,
-                          preexec_fn=lambda: os.sched_setaffinity(0, {cpu}))
+                          preexec_fn=lambda: os.sched_setaffinity(0, cpus))
     wall = time.perf_counter() - t0
     after = os.times()
     if proc.returncode != 0:
@@ -255,13 +256,17 @@ def _timed(cmd, env, cpu):
     return wall, child_cpu, proc.stdout
 
 
-def bench_e2e(n, formats, repeat, tmp):
-    """Process start to exit: ``can decode`` (warm DBC cache) vs the python-can + cantools peer."""
+def bench_e2e(n, formats, repeat, tmp, cpus=None):
+    """Process start to exit: ``can decode`` (warm DBC cache) vs the python-can + cantools peer.
+
+    Both processes run on the same CPUs: one (the default) or ``cpus`` (a set; the peer is
+    single-threaded, ``can decode`` parses blocks in one thread per CPU it may use).
+    """
     from nodes.can import synth
     from nodes.can.dbc import load_dbc
     dbc = CAN_DIR / 'ev_example.dbc'
     frames = synth.random_frames(load_dbc(dbc), n, seed=2, unknown=0.05)
-    cpu = max(os.sched_getaffinity(0))
+    cpu = max(os.sched_getaffinity(0)) if not cpus else set(cpus)
     env = _process_env(tmp)
     ours_cmd = [sys.executable, '-m', 'nodes.cli', 'can', 'decode']
     out = []
@@ -296,6 +301,7 @@ def bench_e2e(n, formats, repeat, tmp):
                'speedup': min(peer) / min(ours),
                'speedup_median': float(np.median(peer) / np.median(ours)),
                'speedup_cpu': min(peer_cpu) / min(ours_cpu),
+               'cpus': 1 if isinstance(cpu, int) else len(cpu),
                'load_before': load0, 'load_after': load_average()}
         out.append(row)
         print(f"  {suffix}: ours {count / min(ours) / 1e6:.2f} M/s ({min(ours):.3f} s), peer "
@@ -461,6 +467,9 @@ def main(argv=None):
     p.add_argument('--formats', default='.log,.asc,.trc,.csv,.blf,.mf4',
                    help='log formats of the logs and e2e sections')
     p.add_argument('--repeat', type=int, default=None, help='repetitions (default 3, quick 1)')
+    p.add_argument('--e2e-cpus', choices=('one', 'all'), default='one',
+                   help='CPUs of both e2e processes: one (pinned, the default) or all the CPUs '
+                        'this benchmark may use (JSON key e2e_all_cpus)')
     p.add_argument('--peer', nargs=2, metavar=('LOG', 'DBC'), help=argparse.SUPPRESS)
     p.add_argument('--latency-worker', nargs=4, metavar=('RATE', 'LOAD', 'DURATION', 'OUT'),
                    help=argparse.SUPPRESS)
@@ -484,6 +493,7 @@ def main(argv=None):
     result['machine'] = machine()
     cpus = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {max(cpus)})          # decode and read numbers are per core
+    e2e_key, e2e_cpus = ('e2e', None) if args.e2e_cpus == 'one' else ('e2e_all_cpus', cpus)
     if 'decode' in sections:
         result['decode'] = [bench_decode('ev_example.dbc', n, 0.05, repeat),
                             bench_decode('j1939_minimal.dbc', n, 0.0, repeat)]
@@ -498,8 +508,8 @@ def main(argv=None):
                                               repeat, tmp)
     if 'e2e' in sections:
         with tempfile.TemporaryDirectory() as tmp:
-            result['e2e'] = bench_e2e(args.e2e_frames or (50_000 if quick else 850_000),
-                                      formats, repeat, tmp)
+            result[e2e_key] = bench_e2e(args.e2e_frames or (50_000 if quick else 850_000),
+                                        formats, repeat, tmp, e2e_cpus)
     os.sched_setaffinity(0, cpus)
     if 'latency' in sections:
         result['latency'] = [bench_latency(100, 100, 2 if quick else 10),
@@ -526,7 +536,7 @@ def main(argv=None):
     print('\n| log | frames | `can decode` process [s] | [M frames/s] | peer process [s] | '
           '[M frames/s] | speed-up best (median, CPU) | cold cache [s] | load |\n'
           '|---|---:|---:|---:|---:|---:|---:|---:|---:|')
-    for r in result.get('e2e', []):
+    for r in result.get(e2e_key, []):
         print(f"| {r['format']} | {r['frames']} | {r['ours_s']:.3f} | {r['ours_fps'] / 1e6:.2f} "
               f"| {r['peer_s']:.2f} | {r['peer_fps'] / 1e6:.3f} | {r['speedup']:.1f}x "
               f"({r['speedup_median']:.1f}x, {r['speedup_cpu']:.1f}x) | {r['cold_s']:.2f} | "

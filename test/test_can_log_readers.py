@@ -774,3 +774,97 @@ def test_csv_randomly_mutated_lines_equal_python_can_line_by_line(tmp_path, seed
     want, got = want.widened(width), got.widened(width)
     for field in FIELDS:
         np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+
+
+def _asc_with_trigger_blocks(path, messages):
+    """An ASC log whose start time changes mid-file (a second ``Begin Triggerblock``)."""
+    _write(path, messages)
+    lines = path.read_text().splitlines(True)
+    at = len(lines) * 2 // 3
+    lines.insert(at, 'Begin Triggerblock Tue Nov 14 10:00:00.000 am 2023\n')
+    path.write_text(''.join(lines))
+
+
+@pytest.mark.parametrize('suffix', ['.log', '.asc', '.trc', '.csv'])
+def test_worker_threads_parse_blocks_like_one_thread(tmp_path, suffix, monkeypatch):
+    """Blocks parsed by 3 threads: the same frames, channels, bad lines and line numbers."""
+    from nodes.can import textlog
+    messages = _messages(21, 2500, error_remote=suffix != '.trc')
+    path = tmp_path / f'threads{suffix}'
+    if suffix == '.asc':
+        _asc_with_trigger_blocks(path, messages)
+    else:
+        _write(path, messages)
+    lines = path.read_text().splitlines(True)
+    garbled = [len(lines) // 5, len(lines) // 2, len(lines) - 40]
+    for k in garbled:
+        lines[k] = 'garbled 12 #\n' if suffix != '.asc' else lines[k].replace(' d ', ' d G', 1)
+    path.write_text(''.join(lines))
+    monkeypatch.setattr(textlog, 'BLOCK_BYTES', 3000)          # dozens of blocks
+    got = {}
+    for threads in (1, 3):
+        monkeypatch.setattr(textlog, 'READER_THREADS', threads)
+        report = LogReport()
+        frames, channel = logs.read_log_channels(path, report)
+        got[threads] = frames, list(channel), report
+    (one, one_channel, one_report), (three, three_channel, three_report) = got[1], got[3]
+    for field in FIELDS:
+        np.testing.assert_array_equal(getattr(three, field), getattr(one, field))
+    assert three_channel == one_channel
+    assert three_report.bad == one_report.bad
+    assert [b['line'] for b in three_report.bad] == [k + 1 for k in garbled]
+    if suffix == '.asc':            # the new start time holds in the blocks after it
+        jumps = np.flatnonzero(np.abs(np.diff(one.timestamp)) > 600)
+        assert len(jumps) == 1 and 0.6 < jumps[0] / len(one) < 0.7
+
+
+def test_parsed_blocks_raise_at_the_failing_block_and_stop_when_the_consumer_does():
+    import threading
+    from nodes.can import textlog
+    data = b''.join(b'line %d\n' % k for k in range(5000))
+
+    def parse(k, lines):
+        if k == 7:
+            raise ZeroDivisionError(f'block {k}')
+        return k, len(lines)
+
+    seen = []
+    with pytest.raises(ZeroDivisionError, match='block 7'):
+        for first, lines, (k, n) in textlog.parsed_blocks(data, parse, threads=3,
+                                                          block_bytes=500):
+            seen.append((first, k, n))
+    assert [k for _, k, _ in seen] == list(range(7))          # in order, up to the failure
+    assert [f for f, _, _ in seen] == list(np.cumsum([0] + [n for _, _, n in seen[:-1]]))
+    serial = list(textlog.parsed_blocks(data, lambda k, lines: len(lines), threads=1,
+                                        block_bytes=500))
+    items = textlog.parsed_blocks(data, lambda k, lines: len(lines), threads=3,
+                                  block_bytes=500)
+    assert [next(items)[2] for _ in range(3)] == [v for _, _, v in serial[:3]]
+    items.close()                                               # the consumer stops early
+    assert not [t for t in threading.enumerate() if t.name.startswith('can-block-parser')]
+
+
+def test_layout_groups_partition_the_lines_into_equal_layouts():
+    """Each group's rows have its first row's separators (bytes and columns); none is lost."""
+    from nodes.can import fixedcols
+    from nodes.can.textscan import Lines
+    rng = np.random.default_rng(5)
+    layouts = ['(1700000000.%06d) can0 %03X#%016X', '(1700000000.%06d) can0 %08X#%08X',
+               '(1700000000.%06d) vcan%01d #%019X', '(1700000000.%06d) can0 %03X+%015X/',
+               '(1700000000.%06d) can0 %03X/%016X']
+    text = []
+    for _ in range(3000):
+        form = layouts[int(rng.choice(5, p=[0.5, 0.3, 0.1, 0.05, 0.05]))]
+        text.append(form % tuple(int(v) for v in rng.integers(0, 2 ** 31, 3)))
+    lines = Lines('\n'.join(text).encode() + b'\n')
+    groups, rest = fixedcols.groups(lines)
+    rows = np.concatenate([g.rows for g in groups] + [rest])
+    assert sorted(rows.tolist()) == list(range(len(text)))     # each line once
+    for g in groups:
+        assert len(g.rows) >= fixedcols.MIN_ROWS
+        sep = fixedcols._separators(g.mat)
+        assert (sep == sep[0]).all()
+        assert (np.where(sep, g.mat, 0) == np.where(sep[0], g.mat[0], 0)).all()
+        assert all(text[i].encode() == bytes(m) for i, m in zip(g.rows.tolist(), g.mat))
+    widths = {len(text[g.rows[0]]) for g in groups}
+    assert len(groups) >= 4 and len(widths) < len(groups)     # layouts sharing a length

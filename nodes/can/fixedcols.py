@@ -24,6 +24,8 @@ _CLASS[[9, 11, 12, 13, 32]] = 1
 _TWO53 = np.uint64(2 ** 53)
 #: Smallest group worth a matrix (fewer rows go to the token parser).
 MIN_ROWS = 32
+#: Layouts per line length found by comparing with a first row, before layout keys.
+TEMPLATES = 4
 _TOKEN = re.compile(rb'\S+')
 
 
@@ -92,6 +94,14 @@ class Group:
         ``float()`` does, above it :func:`~nodes.can.textscan.exact_quotient` decides.
         """
         dot = self.text.find(b'.', lo, hi)
+        if dot < 0 and 1 <= hi - lo <= 2:            # a length or a bus: byte arithmetic
+            d = self.mat[:, lo:hi] - np.uint8(48)
+            ok = d[:, 0] <= 9
+            value = d[:, 0].astype(np.float64)
+            if hi - lo == 2:
+                ok &= d[:, 1] <= 9
+                value = value * 10 + d[:, 1]
+            return value, ok
         spans = [(lo, hi)] if dot < 0 else [(lo, dot), (dot + 1, hi)]
         n_digits = sum(b - a for a, b in spans)
         n = len(self.rows)
@@ -137,6 +147,8 @@ class Group:
         if not spans:
             return np.zeros((n, 0), np.uint8), np.ones(n, bool)
         lo0, hi1 = spans[0][0], spans[-1][1]
+        if all(b - a == 2 and a == lo0 + 3 * k for k, (a, b) in enumerate(spans)):
+            return self._pairs_every_third(lo0, len(spans))
         used = np.zeros(hi1 - lo0, dtype=bool)
         for a, b in spans:
             used[a - lo0:b - lo0] = True
@@ -147,6 +159,16 @@ class Group:
         lo_n = d[:, np.minimum(first + 1, hi1 - lo0 - 1)]
         value = np.where(two, (hi_n << 4) | lo_n, hi_n)
         return value.astype(np.uint8), ok
+
+    def _pairs_every_third(self, lo, k):
+        """``k`` two-digit hex tokens one blank apart from column ``lo`` -> (uint8, ok)."""
+        m = np.ascontiguousarray(self.mat)
+        n, w = m.shape
+        hi_c = np.lib.stride_tricks.as_strided(m[:, lo:], (n, k), (w, 3))
+        lo_c = np.lib.stride_tricks.as_strided(m[:, lo + 1:], (n, k), (w, 3))
+        hi_n, ok = hex_digits(hi_c)
+        lo_n, good = hex_digits(lo_c)
+        return (hi_n << 4) | lo_n, ok & good
 
     def word(self, lo, hi):
         """Whether columns [lo, hi) hold word characters only (no blank, no punctuation)."""
@@ -201,12 +223,31 @@ def _layout_keys(sep):
     return key, bits
 
 
+def _template_rows(mat):
+    """Rows of the first row's layout: same separator bytes, no byte below ``'0'`` elsewhere.
+
+    Two passes for the usual case of one layout per line length (no layout keys, no sort).
+    ``+`` and ``/`` (word characters below ``'0'``) fail it: such rows are left to the
+    layout keys of :func:`groups`, which are exact.
+    """
+    t = mat[0]
+    tsep = _separators(t[None])[0]
+    # byte - offset (uint8, wrapping) above the limit: at a separator column of the template
+    # (offset its byte, limit 0) another byte; elsewhere (offset '0', limit 207) a byte < '0'
+    offset = np.where(tsep, t, np.uint8(48)).astype(np.uint8)
+    limit = np.where(tsep, 0, 207).astype(np.uint8)
+    return ~row_any((mat - offset) > limit)
+
+
 def groups(lines, min_rows=MIN_ROWS):
     """Split the lines into layout groups; returns ``(list of Group, leftover line indices)``.
 
-    Rows of one length are keyed by the positions of their blanks and punctuation; each key
-    with at least ``min_rows`` rows is a group once its punctuation characters are checked
-    against its first row (the word columns are checked by the fields read from them).
+    Rows of one length that have the layout of the first of them (its blanks and punctuation
+    at the same columns, no others) are one group, then those of the first row left, up to
+    :data:`TEMPLATES` times; the other rows of that length are keyed
+    by the positions of their blanks and punctuation, and each key with at least
+    ``min_rows`` rows is a group once its punctuation characters are checked against its
+    first row (the word columns are checked by the fields read from them).
     """
     length = lines.end - lines.start
     out, rest = [], []
@@ -221,6 +262,23 @@ def groups(lines, min_rows=MIN_ROWS):
             rest.append(idx)
             continue
         mat = gather(lines.buf, lines.start[idx], width)
+        for _ in range(TEMPLATES):
+            first = _template_rows(mat)
+            taken = np.count_nonzero(first)
+            if taken == len(idx):
+                out.append(Group(idx, mat))
+                idx = idx[:0]
+                break
+            if taken >= min_rows:
+                out.append(Group(idx[first], mat[first]))
+            else:
+                rest.append(idx[first])
+            idx, mat = idx[~first], mat[~first]
+            if len(idx) < min_rows:
+                break
+        if len(idx) < min_rows:
+            rest.append(idx)
+            continue
         sep = _separators(mat)
         key, bits = _layout_keys(sep)
         uniq, inverse, n_key = np.unique(key, return_inverse=True, return_counts=True)

@@ -21,6 +21,7 @@ from nodes.can.textlog import (
 _TYPES = {b'DT', b'FD', b'FB', b'FE', b'BI', b'RR'}
 _TYPE_CODES = np.array([np.frombuffer(t, '<u2')[0] for t in sorted(_TYPES)])
 _RR = np.frombuffer(b'RR', '<u2')[0]
+_DT = np.frombuffer(b'DT', '<u2')[0]
 _HEADER_LINES = 400
 #: Day zero of ``;$STARTTIME`` (days since 1899-12-30 UTC, as python-can reads it).
 _EPOCH_1899 = datetime(1899, 12, 30, tzinfo=timezone.utc)
@@ -121,7 +122,10 @@ def _group(g, state):
     m = g.mat
     stamp, ok = g.digits(ao, bo)
     kind = np.ascontiguousarray(m[:, at:bt]).view('<u2').ravel()      # two letters as one int
-    ok &= np.isin(kind, _TYPE_CODES)
+    known = kind == _DT
+    if not known.all():
+        known |= np.isin(kind, _TYPE_CODES)
+    ok &= known
     remote = kind == _RR
     ident, good = g.hex(ai, bi)
     ok &= good
