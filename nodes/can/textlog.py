@@ -73,15 +73,19 @@ def concat_rows(parts):
         taken[p.line] = True
     rank = np.cumsum(taken) - 1
     out = {f: np.empty(total, dtype=getattr(parts[0], f).dtype)
-           for f in ('line', 'timestamp', 'arbitration_id', 'is_extended', 'dlc', 'is_error',
+           for f in ('timestamp', 'arbitration_id', 'is_extended', 'dlc', 'is_error',
                      'is_remote', 'channel')}
     data = np.zeros((total, width), dtype=np.uint8)
+    words = data.view(np.uint64)[:, 0] if width == 8 else None   # classic rows: one word
     for p in parts:
         at = rank[p.line]
         for f, arr in out.items():
             arr[at] = getattr(p, f)
-        data[at, :p.data.shape[1]] = p.data
-    return FastRows(**out, data=data)
+        if words is not None:
+            words[at] = np.ascontiguousarray(p.data).view(np.uint64)[:, 0]
+        else:
+            data[at, :p.data.shape[1]] = p.data
+    return FastRows(line=np.flatnonzero(taken), **out, data=data)
 
 
 def spans(data, block_bytes=None):
