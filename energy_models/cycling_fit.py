@@ -20,7 +20,9 @@ Two estimators (numpy only):
   modelled power against the meter on ``window_s`` windows (Levenberg-Marquardt of
   :func:`energy_models.fitting.levenberg_marquardt`), with weak priors on m (σ 10 kg around
   the given mass) and η (σ 0.01 around 0.976) because on a ride they trade off with C_rr and
-  CdA; starts from the virtual-elevation values.
+  CdA; starts from the virtual-elevation values. Optional soft bounds keep CdA and C_rr in
+  a plausible range (a ride that only climbs cannot tell them apart), and a Huber loss
+  limits the pull of windows far off the model.
 
 Wind ((2.2) and its note: the relative air speed v − w): with a steady wind of velocity
 (w_E, w_N) [m/s] (the direction the air moves to) and the unit vector of the track heading
@@ -117,7 +119,7 @@ def virtual_elevation_fit(s_m, v, a, power_w, elevation_m, mass_kg, efficiency=0
 def fit_power(t_s, v, a, slope_rad, power_w, p0, *, window_s=30.0, rotating_mass_kg=1.25,
               rho=RHO_DEFAULT, mass_prior=(None, 3.0), efficiency_prior=(0.976, 0.005),
               min_mass_kg=None, max_iter=60, prior_scale_w=10.0, pedalling=None,
-              heading=None, wind_prior_mps=6.0):
+              heading=None, wind_prior_mps=6.0, shape_prior=None, huber_w=None):
     """Least-squares (CdA, C_rr, m, η) on ``window_s`` power windows; returns (params, rmse).
 
     ``p0`` = (CdA, C_rr, m, η) start; ``mass_prior`` = (mean or None for p0's mass, σ);
@@ -127,6 +129,10 @@ def fit_power(t_s, v, a, slope_rad, power_w, p0, *, window_s=30.0, rotating_mass
     > 0) zeroes the modelled power where the rider coasts, as ``ride`` does. ``heading`` =
     (u_E, u_N) per sample adds a steady wind (w_E, w_N) [m/s] (module docstring; bounds
     ±15 m/s, prior σ ``wind_prior_mps``): params are then (CdA, C_rr, m, η, w_E, w_N).
+    ``shape_prior`` = ((lo, hi, σ) of CdA, (lo, hi, σ) of C_rr): soft bounds, free inside
+    [lo, hi], a departure of σ outside costs as a one-σ prior (:func:`outside`).
+    ``huber_w`` replaces the squared window residuals by the Huber loss with that threshold
+    [W] (:func:`huber_residual`). The returned RMSE is the plain one of the windows.
     """
     t = np.asarray(t_s, dtype=float)
     valid = np.isfinite(power_w)
@@ -145,16 +151,19 @@ def fit_power(t_s, v, a, slope_rad, power_w, p0, *, window_s=30.0, rotating_mass
         ue, un = (np.asarray(x, dtype=float) for x in heading)
         lo, hi = np.append(lo, [-WIND_MAX_MPS] * 2), np.append(hi, [WIND_MAX_MPS] * 2)
         p0 = np.append(p0, [0.0, 0.0])
-    scale = np.sqrt(use.sum())
-
     on = np.ones(len(t)) if pedalling is None else np.asarray(pedalling, dtype=float)
+    scale = np.sqrt(use.sum())
 
     def resid(p):
         w = None if heading is None else p[4] * ue + p[5] * un
         est, _ = window_means(k, on * crank_power(p, v, a, slope_rad, rotating_mass_kg, rho, w),
                               valid, 0.0)
         r = (est - meas)[use]
+        if huber_w is not None:
+            r = huber_residual(r, huber_w)
         prior = [(p[2] - m0) / mass_prior[1], (p[3] - efficiency_prior[0]) / efficiency_prior[1]]
+        if shape_prior is not None:
+            prior += [outside(p[0], *shape_prior[0]), outside(p[1], *shape_prior[1])]
         if heading is not None:
             prior += [p[4] / wind_prior_mps, p[5] / wind_prior_mps]
         return np.concatenate([r, scale * prior_scale_w * np.array(prior)])
@@ -166,8 +175,26 @@ def fit_power(t_s, v, a, slope_rad, power_w, p0, *, window_s=30.0, rotating_mass
 
     p, _, _ = levenberg_marquardt(resid, np.clip(p0, lo, hi), steps,
                                   lambda q: np.clip(q, lo, hi), max_iter, 1e-9)
-    r = resid(p)[:use.sum()]
+    w = None if heading is None else p[4] * ue + p[5] * un
+    est, _ = window_means(k, on * crank_power(p, v, a, slope_rad, rotating_mass_kg, rho, w),
+                          valid, 0.0)
+    r = (est - meas)[use]
     return p, float(np.sqrt(np.mean(r ** 2)))
+
+
+def outside(x, lo, hi, sigma):
+    """Distance of ``x`` outside [lo, hi] in units of ``sigma`` (0 inside: a flat prior)."""
+    return (min(x - lo, 0.0) + max(x - hi, 0.0)) / sigma
+
+
+def huber_residual(r, c):
+    """Residuals whose squares sum to twice the Huber loss (threshold ``c``) of ``r``.
+
+    |r| ≤ c: r; beyond: sign(r) √(2 c |r| − c²), so one window far off (a bunch, a stop)
+    pulls the least squares linearly, not quadratically.
+    """
+    a = np.abs(r)
+    return np.where(a <= c, r, np.sign(r) * np.sqrt(np.maximum(2.0 * c * a - c * c, 0.0)))
 
 
 def power_rmse(params, t_s, v, a, slope_rad, power_w, *, window_s=30.0, rotating_mass_kg=1.25,

@@ -60,6 +60,19 @@ WIND_MODES = ('auto', 'on', 'off')
 WIND_KEEP_RATIO = 0.95         # auto: the wind must cut the inner held-out RMSE by 5 %
 WIND_INNER_FRACTION = 0.5      # auto: inner split of the fitted part (fit | score)
 WIND_SHELTERED_TYPES = ('mtb',)  # auto: no wind on trails (overfits there: docs/cycling.md)
+# plausible (CdA [m²], C_rr) by bike type: (lo, hi, softness σ) each; the fit is free inside
+# and pays as for a one-σ prior departure per σ outside (docs/cycling.md, "fit ride" step 2).
+# Road: hoods-to-drops of a road position 0.22-0.45 m², tyres on asphalt 0.002 (track) to
+# 0.008 (rough chip seal); gravel, MTB and city wider and higher (knobbly tyres, upright)
+PLAUSIBLE = {'road': ((0.22, 0.45, 0.05), (0.002, 0.008, 0.001)),
+             'gravel': ((0.25, 0.50, 0.05), (0.004, 0.015, 0.002)),
+             'mtb': ((0.30, 0.60, 0.05), (0.008, 0.030, 0.003)),
+             'city': ((0.35, 0.70, 0.05), (0.004, 0.012, 0.002))}
+
+
+def plausible_range(bike_type):
+    """((CdA lo, hi, σ), (C_rr lo, hi, σ)) of a bike type (road when unknown)."""
+    return PLAUSIBLE.get(bike_type, PLAUSIBLE['road'])
 
 
 def fit_altitude_lag(fit_at, has_elevation, grid=LAG_GRID_S, default_s=ALTITUDE_LAG_S):
@@ -82,14 +95,17 @@ def fit_altitude_lag(fit_at, has_elevation, grid=LAG_GRID_S, default_s=ALTITUDE_
     return best, results[best], {k: round(float(v[0]), 2) for k, v in sorted(results.items())}
 
 
-def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), wind='auto'):
+def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), wind='auto',
+             plausible=True):
     """Calibrate on the first part of a ride; returns a result dict (see module docstring).
 
     ``path``: a ride file or a :class:`~nodes.rides.readers.Ride` already read.
     ``wind``: 'off' (still air), 'on' (a steady wind fitted with the other parameters from
     the heading of the positions) or 'auto' (:func:`choose_wind`: the wind is kept only when
     it predicts the later part of the fitted part better; never on a mountain-bike trail,
-    ``WIND_SHELTERED_TYPES``).
+    ``WIND_SHELTERED_TYPES``). ``plausible``: keep CdA and C_rr in the plausible range of
+    the bike type (:data:`PLAUSIBLE`, soft bounds); False fits them free within the hard
+    bounds (the validation's "floor").
     """
     from nodes.rides.evaluate import evaluate_loaded
     ride = path if isinstance(path, Ride) else read_ride(path)
@@ -120,6 +136,7 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
         keys & {'cyclist.body_mass_kg', 'vehicle.mass_kg'})
     mass_sigma = MASS_SIGMA_KNOWN_KG if known else MASS_SIGMA_UNKNOWN_KG
     min_mass = (over['cyclist.body_mass_kg'] if known else MIN_RIDER_KG) + 6.0
+    shape = plausible_range(desc['bike_type']) if plausible else None
 
     def fit_at(lag):
         prep = prepare_ride(fit_part, altitude_lag_s=lag)
@@ -135,7 +152,7 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
         params, rmse = fit_power(t, v, a, slope, p, np.array(start, dtype=float),
                                  window_s=window_s, rotating_mass_kg=m_rot, rho=rho,
                                  mass_prior=(None, mass_sigma), min_mass_kg=min_mass,
-                                 pedalling=pedalling(prep))
+                                 pedalling=pedalling(prep), shape_prior=shape)
         return rmse, params, ve, start
 
     lag0 = float(cfg['bicycle.altitude_lag_s'])
@@ -154,7 +171,7 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
                                   'few metres; no steady wind in auto (--wind on fits one)')
         else:
             kw = dict(window_s=window_s, rotating_mass_kg=m_rot, rho=rho,
-                      mass_prior=(m0, mass_sigma), min_mass_kg=min_mass)
+                      mass_prior=(m0, mass_sigma), min_mass_kg=min_mass, shape_prior=shape)
             keep, inner = True, None
             if wind == 'auto':
                 keep, inner = choose_wind(fit_part, lag, params, kw)
@@ -190,7 +207,10 @@ def fit_ride(path, config='bicycle', holdout=0.5, window_s=30.0, overrides=(), w
                virtual_elevation=dict(cda_m2=cda_ve, crr=crr_ve, rmse_m=ve_rmse,
                                       mass_kg=m0, efficiency=eta0),
                least_squares=dict(cda_m2=cda, crr=crr, mass_kg=mass, efficiency=eta,
-                                  fit_rmse_w=fit_rmse, mass_prior_sigma_kg=mass_sigma),
+                                  fit_rmse_w=fit_rmse, mass_prior_sigma_kg=mass_sigma,
+                                  plausible=None if shape is None else dict(
+                                      bike_type=desc['bike_type'], cda_m2=shape[0],
+                                      crr=shape[1])),
                start=dict(zip(('cda_m2', 'crr', 'mass_kg', 'efficiency'),
                               (float(x) for x in start))),
                altitude_lag=dict(lag_s=float(lag), scan=lag_scan), wind=wind_res,

@@ -163,7 +163,8 @@ def validate_ride(path, window_s=30.0):
     fit = fit_ride(ride, holdout=0.5, window_s=window_s)
     # the floor of the model class on the scored half: fitted on that half itself, still air
     from nodes.rides.calibrate import split_ride
-    floor = fit_ride(split_ride(ride, 0.5)[1], holdout=0.0, window_s=window_s, wind='off')
+    floor = fit_ride(split_ride(ride, 0.5)[1], holdout=0.0, window_s=window_s, wind='off',
+                     plausible=False)
     c = s['power_comparison']
     d = c.get('drafting') or {}
     return dict(
@@ -184,15 +185,37 @@ def validate_ride(path, window_s=30.0):
         second_half_floor_rmse_w=floor['least_squares']['fit_rmse_w'])
 
 
-def run_validation(cache=None, download=True, window_s=30.0):
-    """All rides: (list of (name, figures or error), list of (name, indoor verdict))."""
+def _validate_entry(job):
+    entry, cache, window_s = job
+    try:
+        return entry[0], validate_ride(locate(entry, cache, False), window_s)
+    except (OSError, ValueError) as exc:
+        return entry[0], f'not available: {exc}'
+
+
+def run_validation(cache=None, download=True, window_s=30.0, jobs=1):
+    """All rides: (list of (name, figures or error), list of (name, indoor verdict)).
+
+    ``jobs`` > 1 validates that many rides at a time in worker processes (the rides are
+    located, and downloaded if needed, first; the rows keep the order of ``RIDES``).
+    """
     cache = Path(cache or default_cache())
     rows, indoor = [], []
+    work = []
     for entry in RIDES:
         try:
-            rows.append((entry[0], validate_ride(locate(entry, cache, download), window_s)))
+            locate(entry, cache, download)
+            work.append((entry, cache, window_s))
         except (OSError, ValueError) as exc:
             rows.append((entry[0], f'not available: {exc}'))
+    if jobs > 1 and len(work) > 1:
+        from multiprocessing import get_context
+        with get_context('spawn').Pool(min(jobs, len(work))) as pool:
+            done = dict(pool.map(_validate_entry, work, chunksize=1))
+    else:
+        done = dict(_validate_entry(w) for w in work)
+    missing = dict(rows)
+    rows = [(e[0], done[e[0]] if e[0] in done else missing[e[0]]) for e in RIDES]
     from nodes.rides.evaluate import evaluate_file
     for entry in INDOOR:
         try:
@@ -302,11 +325,15 @@ def add_arguments(p):
     p.add_argument('--write-docs', metavar='MD',
                    help='rebuild the validation block of this Markdown file (docs/cycling.md)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--jobs', type=int, default=1,
+                   help='rides validated at a time in worker processes (default 1)')
 
 
 def run(args):
     """Execute the ride validation."""
-    rows, indoor = run_validation(args.cache, not args.offline, args.window_s)
+    if args.jobs < 1:
+        raise ValueError('--jobs must be at least 1')
+    rows, indoor = run_validation(args.cache, not args.offline, args.window_s, args.jobs)
     table = markdown(rows, indoor)
     if args.write_docs:
         write_docs(args.write_docs, table)
