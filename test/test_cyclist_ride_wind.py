@@ -53,7 +53,7 @@ def test_track_heading_follows_the_positions():
     assert track_heading(np.full(len(s), np.nan), lon, s) is None
 
 
-def _route_ride(tmp_path, name, wind=None, seconds=2400, seed=0, bike='road'):
+def _route_ride(tmp_path, name, wind=None, seconds=2400, seed=0, bike='road', crr=TRUE['crr']):
     """The shipped MTB lap's route and speeds with the power of a known rider and wind."""
     from nodes.common.config import share_dir
     real = read_ride(share_dir() / 'config' / 'rides' / 'mtb_lap_wahoo_power.fit')
@@ -66,7 +66,7 @@ def _route_ride(tmp_path, name, wind=None, seconds=2400, seed=0, bike='road'):
     a = np.gradient(v, t)
     w = None if wind is None else tail_wind(wind[0], wind[1], prep.heading)
     total_kg = RIDER_KG + BIKE_KG[bike] + 1.5
-    p = crank_power((TRUE['cda'], TRUE['crr'], total_kg, TRUE['eta']), v, a, prep.slope_rad,
+    p = crank_power((TRUE['cda'], crr, total_kg, TRUE['eta']), v, a, prep.slope_rad,
                     1.25, 1.2, w)
     p = np.clip(p + np.random.default_rng(seed).normal(0.0, 5.0, len(p)), 0.0, None)
     idx = np.searchsorted(real.t_s, t)
@@ -83,7 +83,8 @@ def _angle(a, b):
 
 def test_fit_ride_recovers_a_known_wind_on_a_real_route_and_scores_the_held_out_half(tmp_path):
     from nodes.rides.calibrate import fit_ride
-    path = _route_ride(tmp_path, 'windy.fit', wind=(4.0, 240.0))
+    # a road bike (sub-sport road) on rough asphalt: C_rr 0.007, inside the road range of fit ride
+    path = _route_ride(tmp_path, 'windy.fit', wind=(4.0, 240.0), crr=0.007)
     fixed = ['bicycle.altitude_lag_s=0']
     on = fit_ride(path, overrides=fixed, wind='on')
     off = fit_ride(path, overrides=fixed, wind='off')
