@@ -81,3 +81,10 @@ def test_huber_loss_recovers_cda_and_crr_despite_drafting_windows():
     assert hub[0] == pytest.approx(TRUE[0], rel=0.12)
     assert power_rmse(hub, t[solo], v[solo], a[solo], slope[solo], p[solo]) < power_rmse(
         ls, t[solo], v[solo], a[solo], slope[solo], p[solo])
+
+
+def test_validation_refuses_a_jobs_count_below_one(tmp_path, capsys):
+    from nodes.rides.validation import main
+    assert main(['--offline', '--jobs', '0', '--cache', str(tmp_path)]) == 2
+    assert 'error: --jobs must be at least 1' in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())           # nothing located, nothing written
