@@ -60,6 +60,9 @@ HEALTH = {None: None, 'overvoltage': BatteryState.POWER_SUPPLY_HEALTH_OVERVOLTAG
 DRAIN_LIMIT = 100000        # at most this many waiting speed messages taken at once
 TOTAL_TOPICS = frozenset({'energy/fuel_energy', 'energy/electric_energy',
                           'energy/metabolic_energy'})   # node.totals_every_n
+# periodic work (diagnostics, state-file save) is deferred to right after the next sample's
+# outputs while speed samples arrive at least this often (s between samples)
+DEFER_WINDOW_S = 0.2
 
 __all__ = ['EstimatorNode', 'StartupError', 'build_node', 'main']
 
@@ -178,9 +181,12 @@ class EstimatorNode(Node):
                                               event_callbacks=ev)
         self.create_service(Trigger, '~/reset', self._on_reset)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(n['node.diagnostics_period_s'], self._on_diagnostics, clock=steady)
+        self.create_timer(n['node.diagnostics_period_s'], self._on_diagnostics_timer,
+                          clock=steady)
         if core.state_file is not None:
             self.create_timer(n['node.save_period_s'], self._on_save_timer, clock=steady)
+        self._deferred = {}          # periodic work due: name -> callable (see _defer)
+        self._last_sample_mono = -math.inf   # time.monotonic() of the last speed sample
         self._stepped_since_diag = False
         self._last_stamp = None              # stamp of the last integrated interval
         # one message object per output type, refilled per interval (publishing serialises
@@ -188,9 +194,12 @@ class EstimatorNode(Node):
         self._battery_msg = BatteryState(check_fields=False)
         self._battery_fresh = True        # constant fields not set yet
         self._battery_packer = None       # BatteryState as patched CDR bytes (after the first)
-        self._float_msg = Float64(check_fields=False)
-        # Float64 outputs as serialised bytes when the middleware's encoding is the one packed
-        self._float_out = ros_msgs.float64_packer() or self._float_message
+        # Float64 outputs as serialised bytes when the middleware's encoding is the one packed;
+        # per topic: float -> published, and whether it is a cumulative total
+        self._float_pack = ros_msgs.float64_packer()
+        self._senders = {t: (ros_msgs.float64_sender(p, self._float_pack), t in TOTAL_TOPICS)
+                         for t, p in self.pubs.items()}
+        self._clock_handle = self.get_clock().handle
         self.get_logger().info(
             f'{core.cfg["vehicle.name"]} ({core.powertrain.kind}): publishing '
             f'{", ".join(core.float_topics)}'
@@ -201,8 +210,13 @@ class EstimatorNode(Node):
     # --- callbacks ------------------------------------------------------------------------
 
     def now_s(self):
-        """Node clock [s] (ROS time: sim time when use_sim_time is set)."""
-        return self.get_clock().now().nanoseconds * 1e-9
+        """Node clock [s] (ROS time: sim time when use_sim_time is set).
+
+        Read from the clock's handle (what ``Clock.now`` does before wrapping it in a Time).
+        """
+        handle = self._clock_handle
+        with handle:
+            return handle.get_now().nanoseconds * 1e-9
 
     def _on_speed(self, msg):
         """A speed message; with a backlog, also the others waiting (adaptive batching).
@@ -258,6 +272,32 @@ class EstimatorNode(Node):
         except Exception as exc:  # noqa: BLE001 - a node must survive any input
             self.get_logger().error(f'speed sample dropped: {exc!r}',
                                     throttle_duration_sec=5.0)
+        finally:
+            self._last_sample_mono = time.monotonic()
+            if self._deferred:           # due periodic work: now, after this sample's outputs
+                self._run_deferred()
+
+    def _defer(self, name, work):
+        """Whether the periodic ``work`` of a timer is left to the next speed sample.
+
+        While samples stream (the last one less than ``DEFER_WINDOW_S`` ago) a timer's work
+        (diagnostics ~1 ms, a state-file save) runs right after the next sample's outputs
+        are published, in the gap before the sample after it, instead of whenever the timer
+        fires, which delays the sample that arrives meanwhile. Work already deferred once
+        (no sample came for a whole period) and work while no samples arrive run at once.
+        """
+        if name in self._deferred or \
+                time.monotonic() - self._last_sample_mono > DEFER_WINDOW_S:
+            self._deferred.pop(name, None)
+            return False
+        self._deferred[name] = work
+        return True
+
+    def _run_deferred(self):
+        """Run the periodic work left to this sample (:meth:`_defer`)."""
+        due, self._deferred = self._deferred, {}
+        for work in due.values():
+            work()
 
     def _stamp_of(self, msg):
         """Header stamp [s] of a speed message when it is used, else None (node clock)."""
@@ -345,34 +385,34 @@ class EstimatorNode(Node):
         self._intervals += 1
         self._last_stamp = stamp
         full = self._totals_every <= 1 or self._intervals % self._totals_every == 0
-        out = self._float_out                  # float -> bytes (or the refilled message)
-        pubs = self.pubs
+        senders = self._senders
         for topic, x in values.items():
-            if full or topic not in TOTAL_TOPICS:
-                pubs[topic].publish(out(x))
+            send, total = senders[topic]
+            if full or not total:
+                send(x)
         if full and self.battery_pub is not None and battery is not None:
             self._publish_battery(stamp, battery)
             self._stepped_since_diag = True
 
-    def _float_message(self, x):
-        """The reused Float64 message holding ``x`` (when bytes are not packed)."""
-        m = self._float_msg
-        m.data = x
-        return m
-
     def _publish_battery(self, stamp, b):
-        m = self._battery_msg
         values = dict(soc=b['soc'], voltage_v=b['voltage_v'], current_a=b['current_a'],
                       capacity_ah=b['capacity_ah'], health=HEALTH.get(b['health']))
+        packer = self._battery_packer
+        if packer is not None:             # bytes straight from the values
+            data = packer.pack_values(stamp, **values)
+            if data is not None:
+                self.battery_pub.publish(data)
+                return
+        m = self._battery_msg
         if self._battery_fresh:            # first time: the constant fields as well
             n = self.core.node
             ros_msgs.battery_state(stamp, technology=n['node.battery_technology'],
                                    frame_id=n['node.frame_id'], msg=m, **values)
-            self._battery_packer = ros_msgs.battery_state_packer(m)
+            self._battery_packer = packer = ros_msgs.battery_state_packer(m)
             self._battery_fresh = False
         else:
             ros_msgs.fill_battery_state(m, stamp, **values)
-        data = self._battery_packer.pack(m) if self._battery_packer is not None else None
+        data = packer.pack(m) if packer is not None else None
         self.battery_pub.publish(m if data is None else data)
 
     def _check_inputs(self):
@@ -387,6 +427,10 @@ class EstimatorNode(Node):
                                                   'from it')
             self._unmatched[name] = found
         self.core.unmatched = {k: v for k, v in self._unmatched.items() if v}
+
+    def _on_diagnostics_timer(self):
+        if not self._defer('diagnostics', self._on_diagnostics):
+            self._on_diagnostics()
 
     def _on_diagnostics(self):
         try:
@@ -424,6 +468,10 @@ class EstimatorNode(Node):
                                        else ros_msgs.s_to_stamp(t))
 
     def _on_save_timer(self):
+        if not self._defer('save', self._save_if_dirty):
+            self._save_if_dirty()
+
+    def _save_if_dirty(self):
         if self.core.dirty:
             self._save()
 

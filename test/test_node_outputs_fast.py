@@ -8,6 +8,7 @@ cannot hear are found from the graph (``nodes.ros.compat``) and reported in /dia
 """
 import math
 import random
+import time
 
 import numpy as np
 import pytest
@@ -112,7 +113,7 @@ def h(ros_context):
 
 def test_outputs_over_dds_are_the_packed_values(h):
     node = h.start('bev_compact', speed_type='twist')
-    assert node._float_out is not node._float_message       # bytes path in use
+    assert node._float_pack is not None                    # bytes path in use
     for k in range(6):
         h.send_speed(8.0 + k, t_s=100.0 + k)
     assert node._battery_packer is not None
@@ -156,3 +157,46 @@ def test_inputs_have_no_event_handlers_but_a_graph_check(h):
     h.probe.destroy_publisher(best)
     assert h.spin(lambda: status('slope input')[0] == 0 and
                   'String' not in status('measured inputs')[1], 10.0), status('slope input')
+
+
+def test_battery_bytes_from_values_equal_the_filled_message():
+    m = BatteryState(check_fields=False)
+    ros_msgs.battery_state(Time(sec=3), soc=0.5, voltage_v=300.0, current_a=10.0,
+                           capacity_ah=60.0, frame_id='pack', technology='lion', msg=m)
+    packer = ros_msgs.battery_state_packer(m)
+    rnd = random.Random(11)
+    for _ in range(300):
+        st = Time(sec=rnd.randrange(2 ** 31), nanosec=rnd.randrange(10 ** 9))
+        v = _random_values(rnd)
+        data = packer.pack_values(st, **v)
+        assert data == packer.pack(ros_msgs.fill_battery_state(m, st, **v))
+        back = deserialize_message(data, BatteryState)
+        assert back.power_supply_technology == BatteryState.POWER_SUPPLY_TECHNOLOGY_LION
+        assert back.present and back.header.frame_id == 'pack'
+    assert packer.pack_values(Time(sec=4), soc=0.5, voltage_v=1e39) is None
+
+
+def test_periodic_work_waits_for_the_next_sample_while_samples_stream(h):
+    node = h.start('bev_compact', speed_type='twist', node__diagnostics_period_s=60.0)
+    for k in range(3):
+        h.send_speed(8.0 + k, t_s=100.0 + k)
+    calls = []
+    real = node._on_diagnostics
+    node._on_diagnostics = lambda: calls.append(len(h.received['energy/wheel_power'])) or real()
+    node._on_diagnostics_timer()         # samples are streaming: deferred, not run now
+    assert calls == []
+    n_before = len(h.received['energy/wheel_power'])
+    h.send_speed(11.0, t_s=103.0)        # runs right after this sample's outputs
+    assert len(calls) == 1
+    assert h.spin(lambda: len(h.received.get('/diagnostics', [])) > 0)
+    h.send_speed(12.0, t_s=104.0)        # done once only
+    assert len(calls) == 1 and len(h.received['energy/wheel_power']) == n_before + 2
+    node._last_sample_mono -= 1.0        # no sample for 1 s: the timer runs it at once
+    node._on_diagnostics_timer()
+    assert len(calls) == 2
+    node._on_diagnostics_timer()         # still no sample: at once again
+    node._last_sample_mono = time.monotonic()
+    node._on_diagnostics_timer()         # a sample just now: deferred
+    assert len(calls) == 3 and node._deferred
+    node._on_diagnostics_timer()         # no sample for a whole period since: runs now
+    assert len(calls) == 4 and not node._deferred

@@ -10,6 +10,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
 from sensor_msgs.msg import BatteryState
+from std_msgs.msg import Float64
 
 RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
                'best_effort': ReliabilityPolicy.BEST_EFFORT}
@@ -263,24 +264,15 @@ def battery_state(stamp, *, soc=None, voltage_v=None, current_a=None, capacity_a
                               health=health, status=status, current_eps_a=current_eps_a)
 
 
-def fill_battery_state(m, stamp, *, soc=None, voltage_v=None, current_a=None, capacity_ah=None,
-                       design_capacity_ah=None, health=None, status=None, current_eps_a=1e-3):
-    """Set the per-interval fields of a BatteryState made by :func:`battery_state`.
+def battery_fields(*, soc=None, voltage_v=None, current_a=None, capacity_ah=None,
+                   design_capacity_ah=None, health=None, status=None, current_eps_a=1e-3):
+    """The per-interval BatteryState fields of plain values, in :class:`BatteryStatePacker`
+    order: (voltage, current, charge, capacity, design_capacity, percentage, status, health).
 
-    Stamp, voltage, current, (design) capacity, percentage, charge, status and health, with the
-    conventions of :func:`battery_state`; the constant fields (frame, technology, design
-    capacity, location, ...) are left as they are. For a node that refills one message per
-    interval: the same message as :func:`battery_state` with the same arguments.
+    The conventions of :func:`battery_state` (float32 fields NaN when unknown, current
+    negative when discharging, status from the current, health GOOD when a SoC is known).
     """
-    m.header.stamp = stamp
-    m.voltage = _f32(voltage_v)
-    m.current = NAN if current_a is None or not math.isfinite(current_a) else -float(current_a)
-    m.capacity = _f32(capacity_ah)
-    m.design_capacity = _f32(design_capacity_ah if design_capacity_ah is not None
-                             else capacity_ah)
-    m.percentage = pct = _f32(soc)
-    m.charge = (_f32(soc * capacity_ah) if soc is not None and capacity_ah is not None
-                else NAN)
+    pct = _f32(soc)
     if status is None:
         if current_a is None or not math.isfinite(current_a):
             status = BatteryState.POWER_SUPPLY_STATUS_UNKNOWN
@@ -290,11 +282,29 @@ def fill_battery_state(m, stamp, *, soc=None, voltage_v=None, current_a=None, ca
             status = BatteryState.POWER_SUPPLY_STATUS_CHARGING
         else:
             status = BatteryState.POWER_SUPPLY_STATUS_NOT_CHARGING
-    m.power_supply_status = status
     if health is None:
         health = (BatteryState.POWER_SUPPLY_HEALTH_GOOD if math.isfinite(pct)
                   else BatteryState.POWER_SUPPLY_HEALTH_UNKNOWN)
-    m.power_supply_health = health
+    return (_f32(voltage_v),
+            NAN if current_a is None or not math.isfinite(current_a) else -float(current_a),
+            _f32(soc * capacity_ah) if soc is not None and capacity_ah is not None else NAN,
+            _f32(capacity_ah),
+            _f32(design_capacity_ah if design_capacity_ah is not None else capacity_ah),
+            pct, status, health)
+
+
+def fill_battery_state(m, stamp, **values):
+    """Set the per-interval fields of a BatteryState made by :func:`battery_state`.
+
+    Stamp, voltage, current, (design) capacity, percentage, charge, status and health from
+    the keyword values of :func:`battery_fields`, with the conventions of
+    :func:`battery_state`; the constant fields (frame, technology, location, ...) are left
+    as they are. For a node that refills one message per interval: the same message as
+    :func:`battery_state` with the same arguments.
+    """
+    m.header.stamp = stamp
+    (m.voltage, m.current, m.charge, m.capacity, m.design_capacity, m.percentage,
+     m.power_supply_status, m.power_supply_health) = battery_fields(**values)
     return m
 
 
@@ -309,7 +319,6 @@ def float64_packer():
     means: publish message objects.
     """
     from rclpy.serialization import serialize_message
-    from std_msgs.msg import Float64
     try:
         head = serialize_message(Float64(data=0.0))[:4]
         pack = struct.Struct('<4sd').pack if head[1:2] == b'\x01' else struct.Struct(
@@ -320,6 +329,30 @@ def float64_packer():
     except Exception:  # noqa: BLE001 - no type support / serialiser: use messages
         return None
     return lambda x: pack(head, x)
+
+
+def float64_sender(pub, pack=None):
+    """Function float -> None publishing it as std_msgs/Float64 on rclpy publisher ``pub``.
+
+    ``pack``: a :func:`float64_packer` (None: a reused message object is refilled and
+    published). With it, the bytes go straight to the publisher's handle (rclpy's own
+    ``Publisher.publish`` does the same after two type checks), inside the handle's guard
+    against destruction as rclpy does.
+    """
+    if pack is None:
+        m = Float64(check_fields=False)
+
+        def send(x):
+            m.data = x
+            pub.publish(m)
+        return send
+    handle = pub.handle
+    raw = handle.publish_raw
+
+    def send_raw(x):
+        with handle:
+            raw(pack(x))
+    return send_raw
 
 
 def _text(v):
@@ -388,6 +421,7 @@ class BatteryStatePacker:
         # the float block follows frame_id (uint32 length, chars, NUL), 4-aligned in the body
         body = 8 + 4 + len(msg.header.frame_id.encode()) + 1
         self.block_at = 4 + ((body + 3) & ~3)
+        self.constant = (msg.temperature, msg.power_supply_technology, msg.present)
 
     def pack(self, m):
         """CDR bytes of ``m`` (a message with this packer's constant fields), or None."""
@@ -399,6 +433,24 @@ class BatteryStatePacker:
                                   m.charge, m.capacity, m.design_capacity, m.percentage,
                                   m.power_supply_status, m.power_supply_health,
                                   m.power_supply_technology, m.present)
+        except (OverflowError, struct.error):
+            return None
+        return bytes(buf)
+
+    def pack_values(self, stamp, **values):
+        """CDR bytes of the message :func:`fill_battery_state` would make of ``values``.
+
+        Straight from the values (no message object is filled): temperature, technology and
+        presence are the template's. None when a value does not fit float32 (then fill and
+        publish the message object).
+        """
+        v, i, q, c, dc, pct, status, health = battery_fields(**values)
+        temp, tech, present = self.constant
+        buf = bytearray(self.template)
+        try:
+            self._stamp.pack_into(buf, self.stamp_at, stamp.sec, stamp.nanosec)
+            self._block.pack_into(buf, self.block_at, v, temp, i, q, c, dc, pct, status,
+                                  health, tech, present)
         except (OverflowError, struct.error):
             return None
         return bytes(buf)
