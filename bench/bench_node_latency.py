@@ -196,16 +196,19 @@ def start_estimator(config, reliable, tag, params=(), executor='single', before_
     raise RuntimeError(f'estimator did not start: {cmd}:\n{"".join(lines[-5:])}')
 
 
-def serve_receiver(n, out_path):
-    """The measuring end: a bare subscription on ``energy/wheel_power`` in its own process.
+def serve_receiver(n, out_path, last_topic=None, last_n=0):
+    """The measuring end: bare subscriptions on the node's outputs in a process of its own.
 
-    No executor: one rclpy wait set holding only this subscription (no parameter services,
-    timers or guard conditions), GC off, messages taken raw (CDR bytes, the value unpacked
-    with ``struct``). For every message it keeps the value, ``time.monotonic_ns()`` right
-    after the take, and the middleware's ``received_timestamp`` / ``source_timestamp``
-    (system clock, ns: when DDS received the output here / when the node published it).
-    Stops after ``n`` messages, or on a ``stop`` line on stdin (the driver is done and has
-    waited for the drain); writes ``out_path`` (npz) and exits.
+    No executor: one rclpy wait set holding only ``energy/wheel_power`` (the first topic the
+    node publishes per sample) and, with ``last_topic``, the last one it publishes per sample
+    (``battery/state`` or a Float64 topic); no parameter services, timers or guard
+    conditions, GC off, messages taken raw (CDR bytes, values unpacked with ``struct``).
+    For every message it keeps the value (for battery/state: its header stamp [ns]),
+    ``time.monotonic_ns()`` right after the take, and the middleware's
+    ``received_timestamp`` / ``source_timestamp`` (system clock, ns: when DDS received the
+    output here / when the node published it). Stops after ``n`` power and ``last_n`` last
+    messages, or on a ``stop`` line on stdin (the driver is done and has waited for the
+    drain); writes ``out_path`` (npz) and exits.
     """
     import gc
     import select
@@ -213,54 +216,93 @@ def serve_receiver(n, out_path):
     import rclpy
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import BatteryState
     from std_msgs.msg import Float64
     rclpy.init()
     node = rclpy.create_node('bench_receiver', start_parameter_services=False)
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-    sub = node.create_subscription(Float64, 'energy/wheel_power', lambda m: None, qos,
-                                   raw=True)
-    ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
-    vals = np.full(n, np.nan)
-    mono, rcv, src = (np.zeros(n, dtype=np.int64) for _ in range(3))
+    float_value = struct.Struct('<4xd').unpack_from     # CDR header + float64
+    stamp = struct.Struct('<4xiI').unpack_from          # CDR header + stamp sec, nanosec
+
+    def stamp_ns(data):
+        sec, nsec = stamp(data)
+        return (sec * 1_000_000_000 + nsec,)
+    chans = [('', Float64, 'energy/wheel_power', n, float_value)]
+    if last_topic:
+        battery = last_topic == 'battery/state'
+        chans.append(('last_', BatteryState if battery else Float64, last_topic, last_n,
+                      stamp_ns if battery else float_value))
+    subs, rec = [], {}
+    for prefix, msg_type, topic, count, value_of in chans:
+        sub = node.create_subscription(msg_type, topic, lambda m: None, qos, raw=True)
+        subs.append((prefix, sub, msg_type, count, value_of))
+        rec[prefix] = [np.full(count, np.nan)] + [np.zeros(count, dtype=np.int64)
+                                                  for _ in range(3)] + [0]
+    ws = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
     deadline = time.monotonic() + 60
-    while sub.get_publisher_count() == 0 and time.monotonic() < deadline:
+    while any(s.get_publisher_count() == 0 for _, s, *_ in subs) and \
+            time.monotonic() < deadline:
         time.sleep(0.02)
     print('ready', flush=True)
     gc.collect()
     gc.disable()
-    unpack = struct.Struct('<4xd').unpack_from     # CDR header + float64
-    handle, clock = sub.handle, time.monotonic_ns
-    i = 0
-    while i < n:
+    clock = time.monotonic_ns
+
+    def done():
+        return all(rec[p][4] >= c for p, _, _, c, _ in subs)
+
+    while not done():
         ws.clear_entities()
-        ws.add_subscription(handle)
+        for _, sub, *_ in subs:
+            ws.add_subscription(sub.handle)
         ws.wait(100_000_000)
         taken = False
-        while i < n:
-            with handle:
-                r = handle.take_message(Float64, True)
-            if r is None:
-                break
-            mono[i] = clock()
-            data, info = r
-            vals[i] = unpack(data)[0]
-            rcv[i] = info['received_timestamp']
-            src[i] = info['source_timestamp']
-            i += 1
-            taken = True
+        for prefix, sub, msg_type, count, value_of in subs:
+            r_ = rec[prefix]
+            handle = sub.handle
+            while r_[4] < count:
+                with handle:
+                    r = handle.take_message(msg_type, True)
+                if r is None:
+                    break
+                i = r_[4]
+                r_[2][i] = clock()
+                data, info = r
+                r_[0][i] = value_of(data)[0]
+                r_[1][i] = info['received_timestamp']
+                r_[3][i] = info['source_timestamp']
+                r_[4] = i + 1
+                taken = True
         if not taken and select.select([sys.stdin], [], [], 0)[0]:
             break                               # 'stop' (or the driver is gone)
-    np.savez(out_path, value=vals[:i], mono_ns=mono[:i], received_ns=rcv[:i],
-             source_ns=src[:i])
+    out = {}
+    for prefix, r_ in rec.items():
+        i = r_[4]
+        out.update({prefix + 'value': r_[0][:i], prefix + 'received_ns': r_[1][:i],
+                    prefix + 'mono_ns': r_[2][:i], prefix + 'source_ns': r_[3][:i]})
+    np.savez(out_path, **out)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0
 
 
-def start_receiver(n, out_path):
+def last_topic_of(config):
+    """The topic the node publishes last per sample (``battery/state`` or a Float64), or None."""
+    if config == 'relay':
+        return None
+    from nodes.estimator.core import EstimatorCore, split_parameters
+    from nodes.estimator_node import config_params
+    vehicle, node, _ = split_parameters(config_params(config[len(STUB):] if
+                                                      config.startswith(STUB) else config))
+    core = EstimatorCore(vehicle, node)
+    return 'battery/state' if core.has_battery else core.float_topics[-1]
+
+
+def start_receiver(n, out_path, last_topic=None, last_n=0):
     """:func:`serve_receiver` as a subprocess; returns the Popen once it is matched."""
     proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), '--serve-receiver',
-                             str(n), str(out_path)], stdin=subprocess.PIPE,
+                             str(n), str(out_path), last_topic or '', str(last_n)],
+                            stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
     if proc.stdout.readline().strip() != 'ready':
         proc.kill()
@@ -339,7 +381,8 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
     node = rclpy.create_node('bench_driver', context=ctx, start_parameter_services=False)
     try:
         # the relay also answers the first sample (the estimator needs two for an interval)
-        rec = start_receiver(n if config == 'relay' else n_out, out_path)
+        last_topic = last_topic_of(_split(config)[1])
+        rec = start_receiver(n if config == 'relay' else n_out, out_path, last_topic, n_out)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         pub = node.create_publisher(TwistStamped, 'vehicle/speed', qos)
         deadline = time.monotonic() + 30
@@ -366,6 +409,7 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
         got = np.load(out_path)
         value, mono, rcv, src = (got[k] for k in ('value', 'mono_ns', 'received_ns',
                                                   'source_ns'))
+        last = {k[5:]: got[k] for k in got.files if k.startswith('last_')}
     finally:
         if rec is not None and rec.poll() is None:
             rec.kill()
@@ -391,6 +435,7 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
     pub_us = (src[first] - sent_wall[i]) / 1e3
     wall = wall1 - wall0
     ok = len(wire_us) > 0
+    last_us = last_latency(last_topic, last, t, sent_wall, n_out)
 
     def stat(a, f):
         return float(f(a)) if ok else math.nan
@@ -410,9 +455,34 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
         'e2e_p99_us': stat(e2e_us, lambda a: np.percentile(a, 99)),
         'to_publish_median_us': stat(pub_us, np.median),
         'to_publish_p99_us': stat(pub_us, lambda a: np.percentile(a, 99)),
+        'last_topic': last_topic, 'last_received': len(last_us),
+        'last_latency_median_us': float(np.median(last_us)) if len(last_us) else math.nan,
+        'last_latency_p99_us': (float(np.percentile(last_us, 99)) if len(last_us)
+                                else math.nan),
         'estimator_cpu_pct': 100.0 * (cpu1 - cpu0) / wall if wall > 0 else math.nan,
         'load_average_1min': [load0, load1],         # machine load at start and end of case
     }
+
+
+def last_latency(topic, got, t, sent_wall, n_out):
+    """Latency [µs] of the last output published per sample (wire: DDS receive - send).
+
+    ``battery/state`` is matched to its sample by its header stamp (the sample's), a Float64
+    by arrival order, only when all ``n_out`` arrived (one reliable publisher keeps order);
+    otherwise (or without a last topic) an empty array.
+    """
+    if not topic or not len(got.get('value', ())):
+        return np.zeros(0)
+    if topic == 'battery/state':
+        from nodes.ros.msgs import s_to_stamp
+        stamps = [s_to_stamp(x) for x in t]
+        index = {st.sec * 1_000_000_000 + st.nanosec: k for k, st in enumerate(stamps)}
+        k = np.array([index.get(int(x), -1) for x in got['value']], dtype=np.int64)
+        keep = k > 0
+        return (got['received_ns'][keep] - sent_wall[k[keep]]) / 1e3
+    if len(got['value']) != n_out:
+        return np.zeros(0)
+    return (got['received_ns'] - sent_wall[1:n_out + 1]) / 1e3
 
 
 def callback_cost(config, n=2000):
@@ -525,6 +595,11 @@ def ratios(rows):
                     'p99_us': r['latency_p99_us'], 'relay_p99_us': b['latency_p99_us'],
                     'p99_minus_relay_us': r['latency_p99_us'] - b['latency_p99_us'],
                     'p99_ratio': r['latency_p99_us'] / b['latency_p99_us'],
+                    'last_topic': r.get('last_topic'),
+                    'last_p99_minus_relay_us': r.get('last_latency_p99_us', math.nan) -
+                    b['latency_p99_us'],
+                    'last_p99_ratio': r.get('last_latency_p99_us', math.nan) /
+                    b['latency_p99_us'],
                     'median_ratio': r['latency_median_us'] / b['latency_median_us'],
                     'load': r['load_average_1min']})
     return out
@@ -533,13 +608,17 @@ def ratios(rows):
 def ratio_table(rat):
     """Markdown table of :func:`ratios`."""
     lines = ['| round | node | executor | rate [Hz] | lost | p99 [µs] | relay p99 [µs] '
-             '| p99 − relay [µs] | p99 / relay | median / relay | load |',
-             '|---|---|---|---|---|---|---|---|---|---|---|']
+             '| p99 − relay [µs] | p99 / relay | median / relay '
+             '| last topic: p99 − relay [µs] (p99 / relay) | load |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rat:
         lines.append(f'| {r["round"]} | {r["config"]} | {r["executor"]} | {r["rate_hz"]:g} '
                      f'| {r["lost"]} | {r["p99_us"]:.0f} | {r["relay_p99_us"]:.0f} '
                      f'| {r["p99_minus_relay_us"]:+.0f} | {r["p99_ratio"]:.2f} '
                      f'| {r["median_ratio"]:.2f} '
+                     f'| {r.get("last_topic") or "–"}: '
+                     f'{r.get("last_p99_minus_relay_us", math.nan):+.0f} '
+                     f'({r.get("last_p99_ratio", math.nan):.2f}) '
                      f'| {"–".join(f"{x:.1f}" for x in r["load"])} |')
     return '\n'.join(lines)
 
@@ -581,7 +660,7 @@ def main(argv=None):
     if argv[:1] == ['--serve-stub']:
         return serve_stub(argv[1:])
     if argv[:1] == ['--serve-receiver']:
-        return serve_receiver(int(argv[1]), argv[2])
+        return serve_receiver(int(argv[1]), argv[2], argv[3] or None, int(argv[4]))
     a = p.parse_args(argv)
     if a.serve_relay:
         return serve_relay()
@@ -620,7 +699,10 @@ def main(argv=None):
                         print(f'[{rnd}] {config} {rate:g} Hz '
                               f'{"reliable" if rel else "best_effort"} {ex}: median '
                               f'{r["latency_median_us"]:.0f} µs, p99 '
-                              f'{r["latency_p99_us"]:.0f} µs, lost {r["lost"]}/'
+                              f'{r["latency_p99_us"]:.0f} µs (last topic '
+                              f'{r.get("last_topic") or "-"}: p99 '
+                              f'{r.get("last_latency_p99_us", math.nan):.0f} µs, '
+                              f'{r.get("last_received", 0)} matched), lost {r["lost"]}/'
                               f'{r["expected_outputs"]}, CPU {r["estimator_cpu_pct"]:.0f} %, '
                               f'load {r["load_average_1min"][1]:.1f}', file=sys.stderr)
                         out.write_text(json.dumps(report, indent=1))     # after every case
