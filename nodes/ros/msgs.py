@@ -334,10 +334,9 @@ def float64_packer():
 def float64_sender(pub, pack=None):
     """Function float -> None publishing it as std_msgs/Float64 on rclpy publisher ``pub``.
 
-    ``pack``: a :func:`float64_packer` (None: a reused message object is refilled and
-    published). With it, the bytes go straight to the publisher's handle (rclpy's own
-    ``Publisher.publish`` does the same after two type checks), inside the handle's guard
-    against destruction as rclpy does.
+    ``pack``: a :func:`float64_packer` (serialised bytes published); None: a reused message
+    object is refilled and published. ``pub.publish`` is looked up on every call, so a
+    wrapped ``publish`` (the bag replay counts the node's publishes that way) sees them all.
     """
     if pack is None:
         m = Float64(check_fields=False)
@@ -346,13 +345,10 @@ def float64_sender(pub, pack=None):
             m.data = x
             pub.publish(m)
         return send
-    handle = pub.handle
-    raw = handle.publish_raw
 
-    def send_raw(x):
-        with handle:
-            raw(pack(x))
-    return send_raw
+    def send_bytes(x):
+        pub.publish(pack(x))
+    return send_bytes
 
 
 def _text(v):
