@@ -266,9 +266,10 @@ def battery_state(stamp, *, soc=None, voltage_v=None, current_a=None, capacity_a
 
 def battery_fields(*, soc=None, voltage_v=None, current_a=None, capacity_ah=None,
                    design_capacity_ah=None, health=None, status=None, current_eps_a=1e-3):
-    """The per-interval BatteryState fields of plain values, in :class:`BatteryStatePacker`
-    order: (voltage, current, charge, capacity, design_capacity, percentage, status, health).
+    """The per-interval BatteryState fields of plain values, in packing order.
 
+    (voltage, current, charge, capacity, design_capacity, percentage, status, health), the
+    order of :class:`BatteryStatePacker`'s block.
     The conventions of :func:`battery_state` (float32 fields NaN when unknown, current
     negative when discharging, status from the current, health GOOD when a SoC is known).
     """
