@@ -774,3 +774,88 @@ def test_csv_randomly_mutated_lines_equal_python_can_line_by_line(tmp_path, seed
     want, got = want.widened(width), got.widened(width)
     for field in FIELDS:
         np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+
+
+def _blf(path, messages, **kwargs):
+    with can.BLFWriter(str(path), **kwargs) as writer:
+        for msg in messages:
+            writer.on_message_received(msg)
+    return path
+
+
+def _count_regular(monkeypatch):
+    """Count the streams the equal-objects path of the BLF reader took."""
+    from nodes.can import blf
+    taken = []
+    regular = blf._Stream._regular
+
+    def spy(self, buf):
+        out = regular(self, buf)
+        taken.append(out is not None)
+        return out
+    monkeypatch.setattr(blf._Stream, '_regular', spy)
+    return taken
+
+
+@pytest.mark.parametrize('kwargs, stream_bytes', [({}, None), ({'compression_level': 0}, None),
+                                                  ({'max_container_size': 1000}, 3000)])
+def test_blf_of_classic_frames_reads_equal_on_the_strided_path(tmp_path, monkeypatch, kwargs,
+                                                               stream_bytes):
+    from nodes.can import blf
+    if stream_bytes:                       # objects split across containers and streams
+        monkeypatch.setattr(blf, 'STREAM_BYTES', stream_bytes)
+    taken = _count_regular(monkeypatch)
+    path = _blf(tmp_path / 'classic.blf', _messages(21, 4000, error_remote=False), **kwargs)
+    report = _assert_equal(path)
+    assert report.frames == 4000 and not report.warnings
+    assert taken and all(taken)
+
+
+def _read_both_ways(path, monkeypatch):
+    """(frames, channels, warnings) with and without the strided path of the BLF reader."""
+    from nodes.can import blf
+    monkeypatch.setattr(blf, 'STREAM_BYTES', 3000)     # many streams: most of them regular
+    out = []
+    for strided in (True, False):
+        taken = _count_regular(monkeypatch)
+        if not strided:
+            monkeypatch.setattr(blf._Stream, '_regular', lambda self, buf: None)
+        report = LogReport()
+        frames, channel = logs.read_log_channels(path, report)
+        out.append((frames, list(channel), report.warnings, report.truncated))
+        if strided:
+            assert sum(taken) > 10 and not all(taken)   # the damaged stream is not regular
+    return out
+
+
+@pytest.mark.parametrize('damage', ['signature', 'size', 'kind', 'cut', 'error_frame'])
+def test_blf_strided_path_equals_the_object_chain_on_damage(tmp_path, monkeypatch, damage):
+    messages = _messages(22, 3000, error_remote=damage == 'error_frame')
+    path = _blf(tmp_path / 'd.blf', messages, compression_level=0, max_container_size=4000)
+    raw = bytearray(path.read_bytes())
+    obj = raw.index(b'LOBJ', len(raw) // 2)
+    while raw[obj + 12] != 1:                     # a CAN_MESSAGE inside a stored container
+        obj = raw.index(b'LOBJ', obj + 4)
+    if damage == 'signature':
+        raw[obj:obj + 4] = b'XOBJ'
+    elif damage == 'size':
+        raw[obj + 8:obj + 12] = (52).to_bytes(4, 'little')
+    elif damage == 'kind':
+        raw[obj + 12:obj + 16] = (999).to_bytes(4, 'little')
+    elif damage == 'cut':
+        raw = raw[:obj + 30]
+    path.write_bytes(bytes(raw))
+    (fast, fast_ch, fast_warn, fast_cut), (slow, slow_ch, slow_warn, slow_cut) = \
+        _read_both_ways(path, monkeypatch)
+    for field in FIELDS:
+        np.testing.assert_array_equal(getattr(fast, field), getattr(slow, field))
+    assert (fast_ch, fast_warn, fast_cut) == (slow_ch, slow_warn, slow_cut)
+    assert 0 < len(fast) <= len(messages)
+    if damage in ('signature', 'size', 'cut'):
+        assert fast_cut and len(fast) < len(messages)
+    if damage == 'kind':                # python-can skips an object of an unknown type
+        assert len(fast) == len(messages) - 1
+    if damage == 'error_frame':
+        assert fast.is_error.sum() == 1 and fast.is_remote.sum() == 1
+        ref, _ = logs.python_can_frames(path)
+        np.testing.assert_array_equal(fast.timestamp, ref.timestamp)

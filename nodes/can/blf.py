@@ -14,6 +14,7 @@ below 2**53, as python-can's ``Decimal`` product rounded to a float), plus the h
 time. A truncated file, a container that does not decompress or an object chain that breaks
 ends the read at the damage with a warning (python-can raises there).
 """
+import functools
 import struct
 import zlib
 
@@ -32,6 +33,8 @@ CAN_FD_MESSAGE, CAN_FD_MESSAGE_64 = 100, 101
 STREAM_BYTES = 2 << 20
 _DLC2LEN = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64] + [64] * 240)
 _SIG = np.frombuffer(b'LOBJ', dtype=np.uint8)
+#: Little-endian masks of the first k bytes of a 64-bit word, k = 0..8.
+_LOW_BYTES = np.array([(1 << (8 * k)) - 1 for k in range(9)], dtype=np.uint64)
 
 
 class UseFallback(Exception):
@@ -73,6 +76,9 @@ class _Stream:
         n = len(buf)
         if n < 4:
             return None, n if final else 0, None
+        regular = self._regular(buf)
+        if regular is not None and (not final or regular[1] == n):
+            return regular[0], (n if final else regular[1]), None
         hit = np.flatnonzero(buf[:-3] == 76)                  # 'L', then 'OBJ' after it
         hit = hit[(buf[hit + 1] == 79) & (buf[hit + 2] == 66) & (buf[hit + 3] == 74)]
         cand = hit[hit + 16 <= n]
@@ -89,6 +95,41 @@ class _Stream:
         if final:
             consumed = n
         return self._objects(buf, chain) if len(chain) else None, consumed, error
+
+    def _regular(self, buf):
+        """(block, bytes consumed) when ``buf`` is a run of equal CAN messages, else None.
+
+        The usual stream (one writer, classic frames only): ``CAN_MESSAGE`` or
+        ``CAN_MESSAGE2`` objects of one size and header version, each followed by its
+        ``size % 4`` padding bytes, from byte 0 on. Their fields are read through one strided
+        structured view of the buffer, without locating signatures or copying records;
+        python-can visits exactly these objects. Anything else returns None (the general parser).
+        """
+        n = len(buf)
+        if n < 16 or bytes(buf[:4]) != b'LOBJ':
+            return None
+        version, size, kind = (int(buf[6]) | int(buf[7]) << 8,
+                               int.from_bytes(bytes(buf[8:12]), 'little'),
+                               int.from_bytes(bytes(buf[12:16]), 'little'))
+        if kind not in (CAN_MESSAGE, CAN_MESSAGE2) or version not in (1, 2):
+            return None
+        dt = _KINDS[(CAN_MESSAGE, CAN_MESSAGE2)][version]
+        if size < dt.itemsize or size % 4 or n < size:
+            return None
+        count = n // size
+        rec = np.ndarray((count,), dtype=dt, buffer=buf, strides=(size,))
+        head = np.ndarray((count, 4), dtype='<u4', buffer=buf, strides=(size, 4))
+        want = np.array([_SIG.view('<u4')[0], version << 16, size, kind], dtype=np.uint32)
+        if (head[:, 0] != want[0]).any() or (head[:, 3] != want[3]).any() \
+                or (head[:, 2] != want[2]).any() or ((head[:, 1] >> 16) != version).any():
+            return None
+        out = {'stamp': np.empty(count), 'ident': np.empty(count, np.uint32),
+               'channel': np.empty(count, np.int64), 'nbytes': np.empty(count, np.int64),
+               'dlc': np.empty(count, np.int64), 'remote': np.empty(count, bool),
+               'error': np.zeros(count, bool), 'ext': np.empty(count, bool)}
+        data = np.empty((count, 8), dtype=np.uint8)
+        self._fill(rec, slice(None), out, data, (CAN_MESSAGE, CAN_MESSAGE2))
+        return self._block(out, data, 8), count * size
 
     def _chain(self, buf, cand):
         """Objects python-can visits: first LOBJ in [pos, pos+8), pos = previous end."""
@@ -144,9 +185,16 @@ class _Stream:
                 sel = sel[pos[sel] + dt.itemsize <= limit]
                 rec = _rows(padded, pos[sel], dt.itemsize).copy().view(dt).ravel()
                 self._fill(rec, sel, out, data, group_kind)
-        used = int(out['nbytes'].max()) if n else 0
-        data[np.arange(width) >= out['nbytes'][:, None]] = 0
+        return self._block(out, data, width)
+
+    def _block(self, out, data, width):
+        """The :class:`Block` of the filled field arrays (data beyond each length zeroed)."""
         nb = out['nbytes']
+        used = int(nb.max()) if len(nb) else 0
+        if width == 8:
+            data.view('<u8')[:, 0] &= _LOW_BYTES[nb]
+        else:
+            data[np.arange(width) >= nb[:, None]] = 0
         frames = frames_mod.FrameArrays(
             timestamp=out['stamp'] + self.start_time, arbitration_id=out['ident'],
             is_extended=out['ext'], dlc=np.where(nb > 0, np.minimum(nb, out['dlc']), 0)
@@ -215,6 +263,32 @@ _KINDS = {(CAN_MESSAGE, CAN_MESSAGE2): {v: _record(v, _CLASSIC) for v in (1, 2)}
           (CAN_FD_MESSAGE,): {v: _record(v, _FD) for v in (1, 2)}}
 
 
+def _zlib_inflate(payload):
+    """python-can's decompression of a container: a cut stream gives what it holds."""
+    return zlib.decompressobj().decompress(payload)
+
+
+@functools.lru_cache(maxsize=None)
+def _inflater():
+    """Container decompression: ISA-L's inflate when installed, else zlib's.
+
+    ISA-L (``isal``, installed with asammdf) inflates these streams in about 0.6 of zlib's
+    time. Whatever it rejects (a damaged stream) is decompressed again by zlib, so output
+    and errors stay python-can's.
+    """
+    try:
+        from isal import isal_zlib
+    except ImportError:
+        return _zlib_inflate
+
+    def inflate(payload):
+        try:
+            return isal_zlib.decompressobj().decompress(payload)
+        except Exception:  # noqa: BLE001 - damaged stream: zlib says what python-can says
+            return _zlib_inflate(payload)
+    return inflate
+
+
 def _containers(raw, report):
     """Yield decompressed container payloads in file order; damage ends with a warning."""
     if len(raw) < _FILE_HEADER.size:
@@ -223,6 +297,7 @@ def _containers(raw, report):
     if header[0] != b'LOGG':
         raise LogDamaged(f'{report.path}: not a BLF file (no LOGG signature)')
     pos = header[1]
+    inflate = _inflater()
     while pos < len(raw):
         if pos + _OBJ_BASE.size > len(raw):
             report.truncated = True
@@ -249,7 +324,7 @@ def _containers(raw, report):
             yield payload
         elif method == 2:
             try:
-                yield zlib.decompressobj().decompress(payload)
+                yield inflate(payload)
             except zlib.error as exc:
                 report.truncated = True
                 report.warn(f'container at byte {end - size} does not decompress ({exc}); '
