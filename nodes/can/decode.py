@@ -99,6 +99,15 @@ def merge_decoded(parts):
     return DecodedMessage(parts[0].name, t[order], sa, values, dict(masked))
 
 
+def _payload_rows(data):
+    """``idx -> data[idx]``; 8-byte rows are gathered as one 64-bit word each (6x faster)."""
+    if data.ndim == 2 and data.shape[1] == 8 and data.dtype == np.uint8 \
+            and data.flags['C_CONTIGUOUS']:
+        words = data.view('<u8').reshape(-1)
+        return lambda idx: words[idx].view(np.uint8).reshape(-1, 8)
+    return data.__getitem__
+
+
 class Decoder:
     """Stateful batch decoder for one DBC.
 
@@ -215,6 +224,7 @@ class Decoder:
     def _decode_groups(self, frames, code, count_frames):
         """Decode each known group of frames; returns name -> DecodedMessage."""
         out = {}
+        payload = _payload_rows(frames.data)
         for group, idx in self._groups(code):
             if group == self.unknown_code:
                 if count_frames:
@@ -235,7 +245,7 @@ class Decoder:
                 sa = None if sa is None else sa[long_enough]
             if len(idx) == 0:
                 continue
-            values, masked = decoder.decode(frames.data[idx])
+            values, masked = decoder.decode(payload(idx))
             if count_frames:
                 self.counts.decoded_frames += len(idx)
             self.counts.masked_values += sum(masked.values())
