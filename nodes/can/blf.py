@@ -123,13 +123,21 @@ class _Stream:
         if (head[:, 0] != want[0]).any() or (head[:, 3] != want[3]).any() \
                 or (head[:, 2] != want[2]).any() or ((head[:, 1] >> 16) != version).any():
             return None
-        out = {'stamp': np.empty(count), 'ident': np.empty(count, np.uint32),
-               'channel': np.empty(count, np.int64), 'nbytes': np.empty(count, np.int64),
-               'dlc': np.empty(count, np.int64), 'remote': np.empty(count, bool),
-               'error': np.zeros(count, bool), 'ext': np.empty(count, bool)}
+        words = np.ndarray((count,), dtype='<u8', buffer=buf, offset=dt.fields['data'][1],
+                           strides=(size,))
+        remote = (rec['mflags'] & 0x80) != 0
+        nbytes = np.minimum(rec['dlc'], 8)
+        nbytes[remote] = 0                          # can.Message drops remote data
         data = np.empty((count, 8), dtype=np.uint8)
-        self._fill(rec, slice(None), out, data, (CAN_MESSAGE, CAN_MESSAGE2))
-        return self._block(out, data, 8), count * size
+        np.bitwise_and(words, _LOW_BYTES[nbytes], out=data.view('<u8').reshape(-1))
+        ident = rec['id']
+        frames = frames_mod.FrameArrays(
+            timestamp=_stamps(rec['ticks'], rec['flags']) + self.start_time,
+            arbitration_id=ident & np.uint32(0x1FFFFFFF), is_extended=ident >= 0x80000000,
+            dlc=nbytes, data=data, is_error=np.zeros(count, bool), is_remote=remote)
+        channel = rec['channel'].astype(np.int64)
+        channel -= 1
+        return Block(frames, int_channels(channel)), count * size
 
     def _chain(self, buf, cand):
         """Objects python-can visits: first LOBJ in [pos, pos+8), pos = previous end."""
@@ -205,15 +213,7 @@ class _Stream:
     @staticmethod
     def _fill(rec, sel, out, data, group_kind):
         """Copy one group of records (one object kind and header version) into ``out``."""
-        ticks = rec['ticks']
-        stamp = ticks.astype(np.float64) / np.where(rec['flags'] == 1, 1e5, 1e9)
-        big = np.flatnonzero(ticks >= np.uint64(2 ** 53))
-        if len(big):
-            from decimal import Decimal
-            for i in big.tolist():
-                factor = Decimal('1e-5') if rec['flags'][i] == 1 else Decimal('1e-9')
-                stamp[i] = float(Decimal(int(ticks[i])) * factor)
-        out['stamp'][sel] = stamp
+        out['stamp'][sel] = _stamps(rec['ticks'], rec['flags'])
         ident = rec['id']
         out['ident'][sel] = ident & 0x1FFFFFFF
         out['ext'][sel] = (ident & 0x80000000) != 0
@@ -236,6 +236,25 @@ class _Stream:
             out['dlc'][sel] = dlc
             data[sel, :8] = rec['data']
         out['nbytes'][sel] = np.where(remote, 0, nbytes)   # can.Message drops remote data
+
+
+def _stamps(ticks, flags):
+    """Object times [s] from ticks: 10 µs units when ``flags`` is 1, else 1 ns units."""
+    stamp = ticks.astype(np.float64)
+    ten_us = flags == 1
+    if ten_us.all():
+        stamp /= 1e5
+    elif not ten_us.any():
+        stamp /= 1e9
+    else:
+        stamp /= np.where(ten_us, 1e5, 1e9)
+    big = np.flatnonzero(ticks >= np.uint64(2 ** 53))
+    if len(big):
+        from decimal import Decimal
+        for i in big.tolist():
+            factor = Decimal('1e-5') if flags[i] == 1 else Decimal('1e-9')
+            stamp[i] = float(Decimal(int(ticks[i])) * factor)
+    return stamp
 
 
 def _record(version, body):
