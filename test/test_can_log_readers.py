@@ -805,9 +805,13 @@ def test_blf_of_classic_frames_reads_equal_on_the_strided_path(tmp_path, monkeyp
     if stream_bytes:                       # objects split across containers and streams
         monkeypatch.setattr(blf, 'STREAM_BYTES', stream_bytes)
     taken = _count_regular(monkeypatch)
-    path = _blf(tmp_path / 'classic.blf', _messages(21, 4000, error_remote=False), **kwargs)
+    messages = _messages(21, 4000, error_remote=False)
+    for k, dlc in ((1000, 4), (2500, 8)):        # remote frames are CAN_MESSAGE objects too
+        messages.insert(k, can.Message(timestamp=messages[k].timestamp, arbitration_id=0x321,
+                                       is_remote_frame=True, dlc=dlc, channel=2))
+    path = _blf(tmp_path / 'classic.blf', messages, **kwargs)
     report = _assert_equal(path)
-    assert report.frames == 4000 and not report.warnings
+    assert report.frames == 4002 and not report.warnings
     assert taken and all(taken)
 
 
