@@ -863,3 +863,23 @@ def test_blf_strided_path_equals_the_object_chain_on_damage(tmp_path, monkeypatc
         assert fast.is_error.sum() == 1 and fast.is_remote.sum() == 1
         ref, _ = logs.python_can_frames(path)
         np.testing.assert_array_equal(fast.timestamp, ref.timestamp)
+
+
+@pytest.mark.parametrize('damaged', [False, True])
+def test_blf_reads_the_same_with_zlib_alone(tmp_path, monkeypatch, damaged):
+    from nodes.can import blf
+    path = _blf(tmp_path / 'z.blf', _messages(23, 6000), max_container_size=8000)
+    if damaged:
+        raw = bytearray(path.read_bytes())
+        mid = raw.index(b'LOBJ', len(raw) // 2)          # a container's compressed stream
+        raw[mid + 40:mid + 90] = b'\xfe' * 50
+        path.write_bytes(bytes(raw))
+    runs = []
+    for inflater in (blf._inflater, lambda: blf._zlib_inflate):
+        monkeypatch.setattr(blf, '_inflater', inflater)
+        report = LogReport()
+        runs.append((logs.read_log(path, report=report), report.warnings))
+    (a, warn_a), (b, warn_b) = runs
+    for field in FIELDS:
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert warn_a == warn_b and bool(warn_a) == damaged
