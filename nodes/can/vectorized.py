@@ -171,7 +171,9 @@ class MessageDecoder:
             raw = words[(plan.window, plan.big_endian)]
             if plan.shift:
                 raw = raw >> np.uint64(plan.shift)
-            if plan.length < 64:
+                if plan.length < 64:
+                    raw &= np.uint64((1 << plan.length) - 1)       # a new array: in place
+            elif plan.length < 64:
                 raw = raw & np.uint64((1 << plan.length) - 1)
             value = _interpret(raw, plan).astype(np.float64)
             if plan.scale != 1.0:
