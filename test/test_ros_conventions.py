@@ -23,7 +23,8 @@ PYPI_MODULES = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml',
                 'cantools': 'python3-cantools-pip', 'rosbags': 'python3-rosbags-pip',
                 'fitdecode': None, 'pyarrow': None, 'tqdm': None, 'asammdf': None,
                 'distributed': None, 'dask': None, 'bokeh': None, 'fsspec': None,
-                'numba': None}     # numba: optional accelerator of the hybrid EMS loop
+                'numba': None,     # numba: optional accelerator of the hybrid EMS loop
+                'isal': None}      # isal: optional faster inflate of BLF containers (zlib else)
 
 
 def _imports(*roots):
