@@ -884,6 +884,7 @@ def test_blf_reads_the_same_with_zlib_alone(tmp_path, monkeypatch, damaged):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     assert warn_a == warn_b and bool(warn_a) == damaged
 
+
 def _asc_with_trigger_blocks(path, messages):
     """An ASC log whose start time changes mid-file (a second ``Begin Triggerblock``)."""
     _write(path, messages)
