@@ -112,6 +112,11 @@ class OnlineEstimator:
         self.powertrain = powertrain
         self.max_gap_s = float(max_gap_s)
         self.max_speed_mps = float(max_speed_mps)
+        # a finite speed limit keeps the road load (v**2, v**4 terms) in float range
+        if not (math.isfinite(self.max_speed_mps) and 0.0 < self.max_speed_mps <= 1e4):
+            raise ValueError(f'max_speed_mps = {max_speed_mps!r} is outside (0, 10000] m/s')
+        if not (math.isfinite(self.max_gap_s) and self.max_gap_s > 0.0):
+            raise ValueError(f'max_gap_s = {max_gap_s!r} must be a positive finite number of s')
         if state is None:
             ps = powertrain.initial_state()
             state = EstimatorState(ps, soc_initial=_finite(ps.soc))

@@ -265,7 +265,7 @@ def test_step_guard_fast_path_decides_as_the_full_guard():
                     (16.0, 1.0), (16.0, 1.0), (15.5, 1.0), (-MAX_STAMP_S, 1.0),
                     (-MAX_STAMP_S + 1.0, 1.0),
                     (MAX_STAMP_S, 1.0), (MAX_STAMP_S * 1.5, 1.0)],
-             inf: [(0.0, 1.0), (1.0, inf), (2.0, 1e5), (3.0, 1.0)]}
+             1e4: [(0.0, 1.0), (1.0, inf), (2.0, 1e4), (3.0, 1.0)]}
     statuses = {}
     for vmax, samples in cases.items():
         est, ref = (OnlineEstimator(powertrain('bev_compact'), max_gap_s=5.0,
@@ -282,7 +282,16 @@ def test_step_guard_fast_path_decides_as_the_full_guard():
                               Status.OK, Status.BAD_STAMP, Status.BAD_STAMP, Status.TIME_JUMP,
                               Status.OK, Status.TIME_JUMP,
                               Status.BAD_STAMP]
-    assert statuses[inf] == [Status.FIRST, Status.BAD_SPEED, Status.OK, Status.OK]
+    assert statuses[1e4] == [Status.FIRST, Status.BAD_SPEED, Status.OK, Status.OK]
+
+
+@pytest.mark.parametrize('kwargs', [{'max_speed_mps': float('inf')}, {'max_speed_mps': 0.0},
+                                    {'max_speed_mps': float('nan')}, {'max_gap_s': -1.0},
+                                    {'max_gap_s': float('inf')}])
+def test_estimator_limits_must_be_finite(kwargs):
+    """An unbounded speed limit would let 1e300 m/s into v**4 (OverflowError): refused."""
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        OnlineEstimator(powertrain('bev_compact'), **kwargs)
 
 
 def test_running_totals_added_into_partial_totals():
