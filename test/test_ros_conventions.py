@@ -25,7 +25,8 @@ PYPI_MODULES = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml',
                 'distributed': None, 'dask': None, 'bokeh': None, 'fsspec': None,
                 'numba': None,     # numba: optional accelerator of the hybrid EMS loop
                 'orjson': None,    # optional accelerator of the CSV text (pyarrow's fallback)
-                'PIL': None}       # Pillow: installed with matplotlib (writes its PNGs)
+                'PIL': None,       # Pillow: installed with matplotlib (writes its PNGs)
+                'isal': None}      # isal: optional faster inflate of BLF containers (zlib else)
 
 
 def _imports(*roots):
