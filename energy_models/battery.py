@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from . import battery_kernel as _bk
 from .elementwise import ops
 from .params import ConfigError, FLOAT, FLOAT_LIST, Param, REQUIRED, STR
 
@@ -90,20 +91,40 @@ def wall_energy_j(battery_energy_j, ocv_v, resistance_ohm, charger_efficiency=0.
 
 
 def battery_current(terminal_power_w, ocv_v, resistance_ohm):
-    """Current I_b [A] of the equivalent circuit (2.39) for a terminal power P_l [W].
+    """Current I_b [A] of the equivalent circuit (2.39) for a terminal power P_l [W] (floats).
 
     I_b = (V_b0 - √(V_b0² - 4 R_b P_l)) / (2 R_b), evaluated as 2 P_l / (V_b0 + √(...)),
-    which is exact, free of cancellation for small P_l and valid for R_b = 0. The caller
-    must keep P_l ≤ V_b0²/(4 R_b) (see :meth:`Battery.operate`). Arrays or floats.
+    which is exact, free of cancellation for small P_l and valid for R_b = 0
+    (:func:`energy_models.battery_kernel.current`). The caller must keep
+    P_l ≤ V_b0²/(4 R_b) (see :meth:`Battery.operate`). Floats, or arrays element by element.
     """
-    xp = ops(terminal_power_w, ocv_v, resistance_ohm)
-    root = xp.sqrt(ocv_v * ocv_v - 4.0 * resistance_ohm * terminal_power_w)
-    return 2.0 * terminal_power_w / (ocv_v + root)
+    if ops(terminal_power_w, ocv_v, resistance_ohm) is np:
+        return np.vectorize(_bk.current, otypes=[float])(terminal_power_w, ocv_v,
+                                                         resistance_ohm, 0, 1.0)
+    return _bk.current(terminal_power_w, ocv_v, resistance_ohm, 0, 1.0)
 
 
 def terminal_power(current_a, ocv_v, resistance_ohm):
     """P_l = V_b I_b = V_b0 I_b - R_b I_b² [W], the inverse of :func:`battery_current`."""
-    return ocv_v * current_a - resistance_ohm * current_a * current_a
+    if ops(current_a, ocv_v, resistance_ohm) is np:
+        return np.vectorize(_bk.terminal_power, otypes=[float])(current_a, ocv_v,
+                                                                resistance_ohm, 0, 1.0)
+    return _bk.terminal_power(current_a, ocv_v, resistance_ohm, 0, 1.0)
+
+
+def _rows(name, *arrays):
+    """Run the array loop ``name`` of :mod:`energy_models.battery_kernel` (compiled or not).
+
+    ``arrays``: the loop's arguments, outputs last (numpy arrays, filled in).
+    """
+    fn, compiled = _bk.rows_kernel(name)
+    if compiled:
+        fn(*arrays)
+        return
+    args = [a.tolist() for a in arrays]     # the Python loop: lists index faster
+    fn(*args)
+    for a, x in zip(arrays, args):
+        a[...] = x
 
 
 def _table(soc, xs, ys, xp=None):
@@ -174,71 +195,72 @@ class Battery:
         """Stored energy of a full battery ε_b = Q_b V_b0 [J] at the given SoC's voltage."""
         return float(self.capacity_c * self.ocv(soc))
 
+    def __post_init__(self):
+        """The parameter vector and tables of :mod:`energy_models.battery_kernel`."""
+        bp = (float(_bk.MODELS.index(self.model)), self.efficiency,
+              self.max_discharge_current_a, self.max_charge_current_a, self.min_voltage_v,
+              self.max_voltage_v, self.max_discharge_power_w, self.max_charge_power_w)
+        tables = (self.ocv_soc or (0.0,), self.ocv_v, self.r_soc or (0.0,), self.r_ohm)
+        tables = tuple(tuple(float(x) for x in t) for t in tables)
+        object.__setattr__(self, '_bp', bp)
+        object.__setattr__(self, '_tables', tables)
+        object.__setattr__(self, '_kernel_args', (np.array(bp),) + tuple(
+            np.array(t) for t in tables))
+
+    def kernel_args(self):
+        """(parameter vector ``B_*``, V_b0 SoC, V_b0, R_b SoC, R_b) as float arrays.
+
+        The battery arguments of the compiled kernels (:mod:`energy_models.battery_kernel`).
+        """
+        return self._kernel_args
+
     def current_bounds(self, v0, r, xp=None):
         """Admissible current range (I_min ≤ 0 charging, I_max ≥ 0 discharging) [A].
 
         Combines the maximum power transfer I ≤ V_b0/(2 R_b), current limits, terminal
-        voltage limits (V_b = V_b0 - R_b I) and terminal power limits. Arrays or floats
-        (``xp``: their namespace when the caller has it, :func:`ops`).
+        voltage limits (V_b = V_b0 - R_b I) and terminal power limits
+        (:func:`energy_models.battery_kernel.current_bounds`). Arrays or floats (``xp``:
+        their namespace when the caller has it, :func:`ops`).
         """
         if xp is None:
             xp = ops(v0, r)
-        inf = math.inf if xp is not np else np.full(np.shape(v0), np.inf)
-        r_pos = r > 0               # divisions by 1 where R_b = 0: no warnings to silence
-        r_div = xp.where(r_pos, r, 1.0)
-        i_max = xp.where(r_pos, v0 / (2.0 * r_div), inf)
-        if self.max_discharge_current_a:
-            i_max = xp.minimum(i_max, self.max_discharge_current_a)
-        i_min = -inf
-        if self.max_charge_current_a:
-            i_min = xp.maximum(i_min, -self.max_charge_current_a)
-        if self.min_voltage_v and self.model == 'circuit':
-            i_max = xp.minimum(i_max, xp.where(r_pos, (v0 - self.min_voltage_v) / r_div, inf))
-        if self.max_voltage_v and self.model == 'circuit':
-            i_min = xp.maximum(i_min, xp.where(r_pos, -(self.max_voltage_v - v0) / r_div,
-                                               -inf))
-        if self.max_discharge_power_w:
-            i_max = xp.minimum(i_max, self._current_for_power(self.max_discharge_power_w, v0, r))
-        if self.max_charge_power_w:
-            i_min = xp.maximum(i_min, self._current_for_power(-self.max_charge_power_w, v0, r))
-        return xp.minimum(i_min, 0.0), xp.maximum(i_max, 0.0)
+        bp = self._bp
+        if xp is not np:
+            return _bk.current_bounds(v0, r, int(bp[0]), *bp[2:])
+        v0, r = np.broadcast_arrays(np.asarray(v0, dtype=float), np.asarray(r, dtype=float))
+        i_lo, i_hi = np.empty(v0.shape), np.empty(v0.shape)
+        _rows('bounds_rows', v0.ravel(), r.ravel(), self._kernel_args[0], i_lo.reshape(-1),
+              i_hi.reshape(-1))
+        return i_lo, i_hi
 
-    def _current_for_power(self, p_l, v0, r):
-        if self.model == 'circuit':
-            xp = ops(v0, r)
-            p = xp.minimum(p_l, xp.where(r > 0, v0 * v0 / (4 * xp.where(r > 0, r, 1.0)),
-                                         np.inf))
-            return battery_current(p, v0, r)
-        return p_l / v0
-
-    def _current_and_power(self, p_l, v0, r):
-        """(I_b [A], P_b [W]) for an admissible terminal power: (2.39), (2.40) or lossless."""
-        if self.model == 'circuit':
-            i = battery_current(p_l, v0, r)
-            return i, v0 * i
-        if self.model == 'efficiency':
-            p_b = ops(p_l).where(p_l >= 0, p_l / self.efficiency, p_l * self.efficiency)
-        else:
-            p_b = p_l
-        return p_b / v0, p_b
+    def terminal_window(self, soc):
+        """(P_l,min, P_l,max) [W]: the terminal powers the limits admit at SoC ξ (floats)."""
+        bp = self._bp
+        v0, r = _bk.point_tables(soc, int(bp[0]), *self._tables)
+        return _bk.terminal_window(v0, r, bp)
 
     def circuit_point(self, soc):
         """(V_b0 [V], R_b [Ω], maximum power transfer V_b0²/(4 R_b) [W] or inf) at a SoC."""
-        v0 = self.ocv(soc)          # floats for one SoC (the EMS's nominal point)
-        r = self.resistance(soc)
-        xp = ops(r)
-        return v0, r, xp.where(r > 0, v0 * v0 / (4 * xp.where(r > 0, r, 1.0)), np.inf)
+        v0, r = _bk.point_tables(float(soc), int(self._bp[0]), *self._tables)
+        return v0, r, _bk.max_power(v0, r)
 
-    def electrochemical_power(self, terminal_power_w, soc, point=None):
-        """P_b [W] for terminal powers P_l at a SoC without the operating limits (2.39)/(2.40).
+    def electrochemical_power(self, terminal_power_w, soc):
+        """P_b [W] for terminal powers P_l at SoCs without the operating limits (2.39)/(2.40).
 
         Only the maximum power transfer V_b0²/(4 R_b) is applied (so the result is never
-        NaN); :meth:`operate` applies every limit. Used to rank EMS candidates. ``point``:
-        :meth:`circuit_point` of ``soc`` when the caller has it already (a fixed SoC).
+        NaN); :meth:`operate` applies every limit. Used to rank EMS candidates
+        (:func:`energy_models.battery_kernel.chemical_power`). ``soc`` broadcasts.
         """
-        v0, r, p_max = point if point is not None else self.circuit_point(soc)
-        p = np.minimum(np.asarray(terminal_power_w, dtype=float), p_max)
-        return self._current_and_power(p, v0, r)[1]
+        if ops(terminal_power_w, soc) is not np:
+            v0, r, p_max = self.circuit_point(soc)
+            return _bk.chemical_power(terminal_power_w, v0, r, p_max, int(self._bp[0]),
+                                      self.efficiency)
+        p, s = np.broadcast_arrays(np.asarray(terminal_power_w, dtype=float),
+                                   np.asarray(soc, dtype=float))
+        out = np.empty(p.shape)
+        _rows('chemical_rows', np.ascontiguousarray(p).ravel(), np.ascontiguousarray(s).ravel(),
+              *self._kernel_args, out.reshape(-1))
+        return out
 
     def operate(self, terminal_power_w, soc):
         """Operating point for a requested terminal power P_l [W] at SoC ξ_b (2.39)/(2.40).
@@ -246,25 +268,25 @@ class Battery:
         The request is clipped to the current bounds (reported, never NaN). Returns dict:
         terminal_power_w (delivered P_l), electric_power_w (P_b), current_a (positive
         discharging), voltage_v (terminal V_b), ocv_v, battery_clipped, battery_deficit_w
-        (requested - delivered P_l). Arrays, or floats for one interval.
+        (requested - delivered P_l). Arrays, or floats for one interval
+        (:func:`energy_models.battery_kernel.operating_point`, on each interval).
         """
-        xp = ops(terminal_power_w, soc)
-        p_req = terminal_power_w if xp is not np else np.asarray(terminal_power_w, dtype=float)
-        fx = xp if xp is not np else None     # floats: the namespace is known (no ops())
-        v0 = _table(soc, self.ocv_soc, self.ocv_v, fx)
-        r = self.resistance(soc, fx)
-        i_lo, i_hi = self.current_bounds(v0, r, fx)
-        if self.model == 'circuit':
-            p_hi = terminal_power(i_hi, v0, r)
-            p_lo = terminal_power(i_lo, v0, r)
-            p_l = xp.clip(p_req, xp.where(xp.isfinite(p_lo), p_lo, -np.inf),
-                          xp.where(xp.isfinite(p_hi), p_hi, np.inf))
-        else:
-            p_l = xp.clip(p_req, i_lo * v0, i_hi * v0)
-        i, p_b = self._current_and_power(p_l, v0, r)
-        v = v0 - r * i
-        return dict(terminal_power_w=p_l, electric_power_w=p_b, current_a=i, voltage_v=v,
-                    ocv_v=v0, battery_clipped=p_l != p_req, battery_deficit_w=p_req - p_l)
+        if ops(terminal_power_w, soc) is not np:
+            p_l, p_b, i, v, v0 = _bk.operating_point(terminal_power_w, soc, self._bp,
+                                                     *self._tables)
+            return dict(terminal_power_w=p_l, electric_power_w=p_b, current_a=i, voltage_v=v,
+                        ocv_v=v0, battery_clipped=p_l != terminal_power_w,
+                        battery_deficit_w=terminal_power_w - p_l)
+        p_req, s = np.broadcast_arrays(np.asarray(terminal_power_w, dtype=float),
+                                       np.asarray(soc, dtype=float))
+        p_req = np.ascontiguousarray(p_req)
+        out = np.empty((_bk.N_POINT,) + p_req.shape)
+        _rows('operate_rows', p_req.ravel(), np.ascontiguousarray(s).ravel(),
+              *self._kernel_args, out.reshape(_bk.N_POINT, -1))
+        p_l = out[_bk.K_PL]
+        return dict(terminal_power_w=p_l, electric_power_w=out[_bk.K_PB],
+                    current_a=out[_bk.K_I], voltage_v=out[_bk.K_V], ocv_v=out[_bk.K_V0],
+                    battery_clipped=p_l != p_req, battery_deficit_w=p_req - p_l)
 
     def simulate(self, terminal_power_w, dt_s, soc0, chunk=1024):
         """Operate over a sequence of intervals with Coulomb counting (2.41).
@@ -330,29 +352,24 @@ class ScalarBattery:
     The same relations as the vectorised model, on Python floats: V_b0(ξ), R_b(ξ) tables by
     linear interpolation (as ``np.interp``), the current of (2.39) in the form of
     :func:`battery_current`, or (2.40); no operating limits (the caller checks them). The
-    functions are those of the EMS kernel (:mod:`energy_models.ems_kernel`). Tested equal to
+    functions are those of :mod:`energy_models.battery_kernel`. Tested equal to
     :meth:`Battery.operate` inside the limits.
     """
 
     def __init__(self, battery):
-        from .ems_kernel import BATTERY_MODELS
         self.battery = battery
         self.q_c = battery.capacity_c
         self.model = battery.model
         self.eff = battery.efficiency
-        self._args = (BATTERY_MODELS.index(battery.model), battery.efficiency,
-                      tuple(battery.ocv_soc), tuple(battery.ocv_v), tuple(battery.r_soc),
-                      tuple(battery.r_ohm))
+        self._args = (_bk.MODELS.index(battery.model), battery.efficiency) + battery._tables
 
     def terminal_power(self, current_a, soc):
         """Terminal power P_l [W] drawing current I_b [A] at SoC ξ (inverse of current)."""
-        from .ems_kernel import battery_terminal_power
-        return battery_terminal_power(current_a, soc, *self._args)
+        return _bk.soc_terminal_power(current_a, soc, *self._args)
 
     def current(self, p_l, soc):
         """Battery current I_b [A] for terminal power P_l [W] at SoC ξ."""
-        from .ems_kernel import battery_current
-        return battery_current(p_l, soc, *self._args)
+        return _bk.soc_current(p_l, soc, *self._args)
 
 
 def check_battery(values):

@@ -13,8 +13,8 @@ float arithmetic, so one definition runs two ways:
 Both give the same numbers (tested). Numba is imported on the first hybrid run only
 (:func:`kernel`), so nothing else pays its import time.
 
-The scalar battery relations (:func:`interp`, :func:`battery_current`,
-:func:`battery_terminal_power`) are the ones of :class:`energy_models.battery.ScalarBattery`.
+The battery relations it calls (V_b0/R_b tables, current (2.39)/(2.40), terminal power) are
+those of :mod:`energy_models.battery_kernel`, the functions every other path uses too.
 """
 import math
 import warnings
@@ -22,8 +22,9 @@ import warnings
 import numpy as np
 
 from . import jit
+from .battery_kernel import interp, MODELS as BATTERY_MODELS, soc_current, \
+    soc_terminal_power  # noqa: F401 - interp and BATTERY_MODELS: re-exported
 
-BATTERY_MODELS = ('circuit', 'efficiency', 'lossless')
 # indices of the float parameter vector of ems_loop
 (P_SOC_MIN, P_SOC_MAX, P_Q_C, P_START_J, P_HORIZON, P_MIN_ON, P_MIN_OFF, P_STOP_J, P_PEN_A,
  P_ZMIN, P_ZMAX, P_KP, P_KI, P_PERIOD, P_KD, P_REF0, P_KIN, P_BLEND_START, P_BLEND_DIST,
@@ -35,73 +36,9 @@ BATTERY_MODELS = ('circuit', 'efficiency', 'lossless')
  S_DIST) = range(11)
 
 
-_helper = jit.jitable      # callable from the compiled kernels (energy_models.jit)
-
-
-@_helper
-def interp(x, xs, ys):
-    """Linear interpolation of the table (xs, ys) at x, constant outside (as ``np.interp``).
-
-    A one-value table (``len(ys) == 1``) is a constant.
-    """
-    n = len(ys)
-    if n == 1 or x <= xs[0]:
-        return ys[0]
-    if x >= xs[n - 1]:
-        return ys[n - 1]
-    lo, hi = 1, n - 1                    # bisect_left: first i with xs[i] >= x
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if xs[mid] < x:
-            lo = mid + 1
-        else:
-            hi = mid
-    x0 = xs[lo - 1]
-    return ys[lo - 1] + (ys[lo] - ys[lo - 1]) * (x - x0) / (xs[lo] - x0)
-
-
-@_helper
-def battery_current(p_l, soc, model, eff, ocv_x, ocv_y, r_x, r_y):
-    """Battery current I_b [A] for terminal power P_l [W] at SoC ξ: (2.39), (2.40), lossless.
-
-    ``model`` is the index in :data:`BATTERY_MODELS`; no operating limits.
-    """
-    v0 = interp(soc, ocv_x, ocv_y)
-    if model == 0:
-        r = interp(soc, r_x, r_y)
-        return 2.0 * p_l / (v0 + math.sqrt(max(v0 * v0 - 4.0 * r * p_l, 0.0)))
-    if model == 1:
-        return (p_l / eff if p_l >= 0 else p_l * eff) / v0
-    return p_l / v0
-
-
-@_helper
-def battery_terminal_power(current_a, soc, model, eff, ocv_x, ocv_y, r_x, r_y):
-    """Terminal power P_l [W] drawing current I_b [A] at SoC ξ (inverse of the current)."""
-    v0 = interp(soc, ocv_x, ocv_y)
-    if model == 0:
-        return v0 * current_a - interp(soc, r_x, r_y) * current_a * current_a
-    p_b = v0 * current_a
-    if model == 1:
-        return p_b * eff if p_b >= 0 else p_b / eff
-    return p_b
-
-
-@_helper
-def battery_chemical_power(p_l, v0, r, p_max, model, eff):
-    """P_b [W] for terminal power P_l [W] at a fixed battery point, (2.39), (2.40), lossless.
-
-    (V_b0 [V], R_b [Ω], P_max = V_b0²/(4 R_b) [W]) as :meth:`Battery.circuit_point` gives
-    them; only the maximum power transfer is applied (as
-    :meth:`~energy_models.battery.Battery.electrochemical_power`, used to rank candidates).
-    """
-    p = p_max if p_max < p_l else p_l
-    if model == 0:
-        d = v0 * v0 - 4.0 * r * p
-        return v0 * (2.0 * p / (v0 + (math.sqrt(d) if d >= 0.0 else math.nan)))
-    if model == 1:
-        return p / eff if p >= 0 else p * eff
-    return p
+# the battery relations are those of energy_models.battery_kernel (written once)
+battery_current = soc_current
+battery_terminal_power = soc_terminal_power
 
 
 def ems_loop(pf, pb, pl, ds_lo, ds_hi, dts, vs, forced, on_ok, same, trac, offs, meas_pl,

@@ -201,16 +201,9 @@ class _Hybrid(Powertrain):
         b = self.battery
         self.soc_window = (b.soc_min, b.soc_max)
         # terminal-power bounds valid over the whole SoC window (the EMS never asks more)
-        socs = np.linspace(b.soc_min, b.soc_max, 21)
-        v0, r = b.ocv(socs), b.resistance(socs)
-        i_lo, i_hi = b.current_bounds(v0, r)
-        if b.model == 'circuit':
-            p_lo = np.where(np.isfinite(i_lo), _battery.terminal_power(
-                np.where(np.isfinite(i_lo), i_lo, 0.0), v0, r), -np.inf)
-            p_hi = np.where(np.isfinite(i_hi), _battery.terminal_power(
-                np.where(np.isfinite(i_hi), i_hi, 0.0), v0, r), np.inf)
-        else:
-            p_lo, p_hi = i_lo * v0, i_hi * v0
+        windows = np.array([b.terminal_window(s) for s in
+                            np.linspace(b.soc_min, b.soc_max, 21).tolist()])
+        p_lo, p_hi = windows[:, 0], windows[:, 1]
         self.p_l_min_w = _bound(float(np.max(p_lo)), -1e12) * (1 - 1e-9)
         self.p_l_max_w = _bound(float(np.min(p_hi)), 1e12) * (1 - 1e-9)
         s_nom = self.ems.nominal_soc

@@ -17,7 +17,8 @@ evaluated here, candidate by candidate:
 The component relations are the plain functions the model classes use
 (:func:`energy_models.motor.quadratic_power`, :func:`energy_models.engine.willans_fuel_power`,
 :func:`energy_models.engine.high_load_fuel_power`,
-:func:`energy_models.ems_kernel.battery_chemical_power`, :func:`energy_models.ems_kernel.interp`),
+:func:`energy_models.battery_kernel.chemical_power`,
+:func:`energy_models.battery_kernel.interp`),
 so the physics is written once. The kernels loop over the n intervals of a call: the batch
 path passes every interval, the online step one. Compiled by Numba when it is available
 (:mod:`energy_models.jit`), otherwise the same functions run as Python on lists.
@@ -28,7 +29,7 @@ import numpy as np
 
 from . import jit
 from .engine import high_load_fuel_power, willans_fuel_power
-from .ems_kernel import battery_chemical_power, interp
+from .battery_kernel import chemical_power as battery_chemical_power, interp
 from .motor import quadratic_power
 
 # per-interval inputs of parallel_rows (columns of sc)

@@ -1,10 +1,10 @@
 """Optional Numba compilation of the plain-number kernels, with a user cache directory.
 
-The kernels (:mod:`energy_models.ems_kernel`, :mod:`energy_models.hybrid_kernel`) are plain
-Python functions on sequences and floats; the component relations they call (quadratic motor
-(2.36), Willans (2.24), battery (2.39)/(2.40)) are plain functions marked with
-:func:`jitable`, the same functions the model classes call on numpy arrays or floats. When
-Numba is installed (and ``VEHICLE_ENERGY_NUMBA`` is not ``0``) :func:`njit` compiles a kernel
+The kernels (:mod:`energy_models.ems_kernel`, :mod:`energy_models.hybrid_kernel`,
+:mod:`energy_models.battery_kernel`) are plain Python functions on sequences and floats; the
+component relations they call (quadratic motor (2.36), Willans (2.24), battery (2.39)-(2.41))
+are plain functions marked with :func:`jitable`, the same functions the model classes call on
+floats (and, in a loop, on arrays). When Numba is installed (and ``VEHICLE_ENERGY_NUMBA`` is not ``0``) :func:`njit` compiles a kernel
 with those helpers; otherwise the same source runs as Python.
 
 Compiled machine code is cached on disk in a user cache directory, never next to the
@@ -21,7 +21,8 @@ import tempfile
 
 DISABLED = os.environ.get('VEHICLE_ENERGY_NUMBA', '1') == '0'
 # modules whose source the compiled kernels contain (the cache key)
-_SOURCES = ('jit.py', 'ems_kernel.py', 'hybrid_kernel.py', 'motor.py', 'engine.py')
+_SOURCES = ('jit.py', 'ems_kernel.py', 'hybrid_kernel.py', 'battery_kernel.py', 'motor.py',
+            'engine.py')
 _HELPERS = []
 _STATE = {}
 
