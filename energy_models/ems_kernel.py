@@ -253,6 +253,9 @@ def ems_one(pf, pb, pl, ds, iv, par, flags, ocv_x, ocv_y, r_x, r_y, st, res):
     res[O_CAP] = cap[0]
 
 
+jit.jitable(ems_one)        # callable from the fused hybrid steps (energy_models.hybrid_kernel)
+
+
 _COMPILED = {}
 
 

@@ -24,6 +24,7 @@ Split ratio u: parallel (2.47) T_e = u F_p r_w/(γ_e η_t^sign F_p), T_m = (1 �
 """
 from dataclasses import dataclass, replace
 import math
+import threading
 
 import numpy as np
 
@@ -179,6 +180,9 @@ def _kernel_rows(name, sc, cf, tables, n_rows, xp):
     return block if xp is np else block[:, 0]
 
 
+_STEP = threading.local()      # the fused step's preallocated vectors, per thread
+
+
 def _bound(x, default):
     return x if math.isfinite(x) else default
 
@@ -314,8 +318,17 @@ class _Hybrid(Powertrain):
         raise NotImplementedError
 
     def run(self, iv, state):
-        """Hybrid chain over intervals: candidate grid → ECMS/A-ECMS loop → outputs."""
+        """Hybrid chain over intervals: candidate grid → ECMS/A-ECMS loop → outputs.
+
+        One interval (floats) without measured operating points: candidates, EMS and battery
+        point in one compiled call (:meth:`_run_fused`) when Numba is available; the same
+        functions, called one by one, otherwise.
+        """
         state = self._hybrid_state(state)
+        if not iv.measured and iv.speed_mps.__class__ is float:
+            step = _hybrid_kernel.compiled(self._step_kernel) if self.fused else None
+            if step is not None:
+                return self._run_fused(step, iv, state)
         grid, cand, fixed, last_gear = self.candidate_grid(iv, state)
         choice, loop, final = _ems.run_ems_vector(grid, self.ems, self.battery,
                                                   self.soc_window, state.loop_vector(self.ems))
@@ -324,6 +337,41 @@ class _Hybrid(Powertrain):
         out.update(equivalence_factor=loop['equivalence_factor'],
                    soc_reference=loop['soc_reference'])
         return out, state.with_vector(final, last_gear)
+
+    fused = True            # the online step uses the fused kernel when it is compiled
+
+    def _run_fused(self, step, iv, state):
+        """:meth:`run` on one interval by ``hybrid_kernel.parallel_step``/``series_step``."""
+        hk, ek = _hybrid_kernel, _ems_kernel
+        sc, fixed, last_gear, f_w = self._inputs(iv, state)
+        v, dt = iv.speed_mps, iv.dt_s
+        params = self.ems
+        use_trac = bool(params.traction_stop_margin * params.engine_start_energy_j)
+        use_offs = bool(params.kinetic_reference_factor)
+        par, flags, _ = _ems._loop_constants(params, self.battery, self.soc_window, use_trac,
+                                             use_offs, False)
+        b = _STEP.__dict__.get('buffers')
+        if b is None:
+            b = _STEP.buffers = (np.zeros(ek.I_MEAS_ON + 1), np.zeros(ek.S_DIST + 1),
+                                 np.zeros(hk.N_STEP))
+        ivec, st, res = b
+        ivec[:] = (dt, v, self._forced_on(v, f_w), use_trac and v > 0 and f_w > 0,
+                   self._kinetic_offset(iv) if use_offs else 0.0, 0.0, 0.0)
+        st[:] = state.loop_vector(params)
+        bat = self.battery.kernel_args()
+        _hybrid_kernel.fast(step)(sc, self._kernel_config(), *self._step_tables, ivec, par,
+                                  flags, *bat[1:], bat[0], st, res)
+        r = res.tolist()
+        choice = int(r[ek.O_CHOICE])
+        start = r[ek.O_START] > 0.5
+        out = dict(fixed)
+        out.update(zip(self._step_outputs, r[hk.U_A:hk.U_A + len(self._step_outputs)]))
+        settled = r[hk.N_EMS:hk.N_EMS + hk.N_SETTLE]
+        settled[hk.T_CLIPPED] = settled[hk.T_CLIPPED] > 0.5
+        self._finish(out, settled, math.isfinite(r[ek.O_CAP]), choice, r[ek.O_SOC_START],
+                     r[ek.O_SOC], start, 1, ops(v))
+        out.update(equivalence_factor=r[ek.O_ZETA], soc_reference=r[ek.O_REF])
+        return out, state.with_vector(st.tolist(), last_gear)
 
     def _measured(self, iv, grid, fixed, series=False):
         """Measured operating points (CAN) where they determine both P_f and P_l.
@@ -408,7 +456,8 @@ class _Hybrid(Powertrain):
 
         ``cap``: terminal power the battery may deliver where the SoC window would otherwise
         be left (NaN elsewhere); the rest is reported as battery_deficit_w (and, when
-        charging, as friction braking).
+        charging, as friction braking). The battery point, deficit, braking and start fuel
+        are :func:`energy_models.hybrid_kernel.settle`, per interval.
         """
         xp = ops(soc_start)             # floats: the one interval of the online step
         out = dict(fixed)
@@ -423,24 +472,41 @@ class _Hybrid(Powertrain):
                 out[key] = arr.item(choice)
         measured = out.get('_meas_use')
         burn = engine_start if measured is None else engine_start & xp.logical_not(measured)
-        out['fuel_power_w'] = out['fuel_power_w'] + xp.where(
-            burn, self.ems.engine_start_energy_j / iv.dt_s, 0.0)
         req = out.pop('terminal_request_w')
         if measured is not None:        # the measured P_l is the request, not a cap
             req = xp.where(measured, cap, req)
             cap = xp.where(measured, np.nan, cap)
         if cap is None:
-            capped = False if xp is not np else np.zeros(n, dtype=bool)
+            cap = math.nan if xp is not np else np.full(n, np.nan)
+        start_j = self.ems.engine_start_energy_j
+        hk = _hybrid_kernel
+        if xp is np:
+            res = np.empty((hk.N_SETTLE, n))
+            c = np.ascontiguousarray
+            hk.run_settle(c(req, dtype=float), c(cap, dtype=float), c(burn, dtype=float),
+                          c(iv.dt_s, dtype=float), start_j, c(soc_start, dtype=float),
+                          self.battery.kernel_args(), res)
+            res = list(res)
+            res[hk.T_CLIPPED] = res[hk.T_CLIPPED] > 0.5
         else:
-            capped = xp.isfinite(cap)
-        p_use = xp.where(capped, cap, req) if cap is not None else req
-        bo = self.battery.operate(p_use, soc_start)
-        bo['battery_deficit_w'] = bo['battery_deficit_w'] + (req - p_use)
-        bo['battery_clipped'] = bo['battery_clipped'] | capped
-        out.update(bo)
+            res = list(hk.settle(req, cap, bool(burn), iv.dt_s, start_j, soc_start,
+                                 self.battery._bp, *self.battery._tables))
+            res[hk.T_CLIPPED] = res[hk.T_CLIPPED] > 0.5
+        self._finish(out, res, xp.isfinite(cap), choice, soc_start, soc_end, engine_start, n,
+                     xp)
+        return out
+
+    def _finish(self, out, res, capped, choice, soc_start, soc_end, engine_start, n, xp):
+        """The outputs after the choice: :func:`~energy_models.hybrid_kernel.settle`'s
+        ``res`` (its ``T_*`` values), SoC, engine state, the architecture's quantities.
+        """
+        hk = _hybrid_kernel
+        out['fuel_power_w'] = out['fuel_power_w'] + res[hk.T_FUEL]
+        out.update(terminal_power_w=res[hk.T_PL], electric_power_w=res[hk.T_PB],
+                   current_a=res[hk.T_I], voltage_v=res[hk.T_V], ocv_v=res[hk.T_V0],
+                   battery_clipped=res[hk.T_CLIPPED], battery_deficit_w=res[hk.T_DEFICIT])
         if xp.any(capped):
-            out['friction_brake_power_w'] = out['friction_brake_power_w'] + xp.where(
-                capped & (req < p_use), p_use - req, 0.0)
+            out['friction_brake_power_w'] = out['friction_brake_power_w'] + res[hk.T_BRAKE]
         out['soc_start'] = soc_start
         out['soc'] = soc_end
         lo, hi = self.soc_window
@@ -450,7 +516,6 @@ class _Hybrid(Powertrain):
                                                                                  dtype=bool)
         self._chosen(out, choice)
         self._apply_measured(out, n)
-        return out
 
     def summary_extra(self, s, tot):
         """Summary additions: equivalent consumption (2.46) and SoC-corrected fuel.
@@ -493,11 +558,19 @@ class ParallelHev(_Hybrid):
         self.motor_ratio = cfg['motor.gear_ratio']
         self.through_gearbox = cfg['hybrid.motor_through_gearbox']
 
-    def candidate_grid(self, iv, state):
-        """Candidates: engine off (EV), engine torque grid 0..T_e,max, and u = 1.
+    _step_kernel = 'parallel_step'
+    _step_outputs = ('fuel_power_w', 'engine_torque_nm', 'motor_torque_nm', 'motor_power_w',
+                     '_t_m_req')
 
-        Per-interval quantities are arrays (batch) or floats (one interval); candidate
-        quantities (n × K+2) or one row of K+2, indexed ``[..., j]`` (see :func:`_kernel_rows`).
+    @property
+    def _step_tables(self):
+        return (self._x_row,)
+
+    def _inputs(self, iv, state):
+        """(candidate kernel inputs, per-interval outputs, gear after, F_w) of the intervals.
+
+        Wheel force, gear, the engine-off motor point with its regenerative limit, the
+        engine's speed and torque limits: arrays (batch) or floats (one interval).
         """
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)
@@ -534,20 +607,31 @@ class ParallelHev(_Hybrid):
             t_max, t_req, ratio_em, mo['motor_torque_nm'], mo['motor_power_w'], plain, w_m_on,
             self.motor.max_torque(w_m_on), ev_ok, traction & xp.logical_not(coupled), coupled,
             w_e, t_full, dt), xp, len(iv))
-        t_e, t_m_req, t_m, p_m, p_l, pf, pf_ok, pb, dsoc = _kernel_rows(
-            'parallel_rows', sc, self._kernel_config(), (self._x_row,), 9, xp)
-        grid = _ems.Grid(pf_ok, pb, p_l, dsoc,
-                         self._forced_on(v, f_w), dt, v, self._kinetic_offset(iv),
-                         traction=moving & (f_w > 0))
-        self._measured(iv, grid, fixed)
-        cand = dict(fuel_power_w=pf, terminal_request_w=p_l, engine_torque_nm=t_e,
-                    motor_torque_nm=t_m, motor_power_w=p_m, _t_m_req=t_m_req)
         fixed.update(gear=gears, motor_speed_radps=w_m, _w_m_on=w_m_on,
                      motor_speed_clipped=mo['motor_speed_clipped'],
                      friction_brake_power_w=mo['friction_brake_power_w'],
                      _w_e=w_e, _t_req=t_req, _gamma_e=gamma_e, _gamma_m=gamma_m,
                      _traction=traction, _ev_clipped=mo['motor_torque_clipped'],
                      _ev_deficit=mo['motor_power_deficit_w'], _f_w=f_w)
+        return sc, fixed, last_gear, f_w
+
+    def candidate_grid(self, iv, state):
+        """Candidates: engine off (EV), engine torque grid 0..T_e,max, and u = 1.
+
+        Per-interval quantities are arrays (batch) or floats (one interval); candidate
+        quantities (n × K+2) or one row of K+2, indexed ``[..., j]`` (see :func:`_kernel_rows`).
+        """
+        sc, fixed, last_gear, f_w = self._inputs(iv, state)
+        xp = ops(f_w)
+        v, dt = iv.speed_mps, iv.dt_s
+        t_e, t_m_req, t_m, p_m, p_l, pf, pf_ok, pb, dsoc = _kernel_rows(
+            'parallel_rows', sc, self._kernel_config(), (self._x_row,), 9, xp)
+        grid = _ems.Grid(pf_ok, pb, p_l, dsoc,
+                         self._forced_on(v, f_w), dt, v, self._kinetic_offset(iv),
+                         traction=(v > 0) & (f_w > 0))
+        self._measured(iv, grid, fixed)
+        cand = dict(fuel_power_w=pf, terminal_request_w=p_l, engine_torque_nm=t_e,
+                    motor_torque_nm=t_m, motor_power_w=p_m, _t_m_req=t_m_req)
         return grid, cand, fixed, last_gear
 
     def _chosen(self, out, choice):
@@ -614,8 +698,18 @@ class SeriesHev(_Hybrid):
         """Fuel power P_f(P_g) [W] on the OOL (linear interpolation of the table)."""
         return np.interp(p_g, self.ool['generator_power_w'], self.ool['fuel_power_w'])
 
-    def candidate_grid(self, iv, state):
-        """Candidates: APU off, APU power grid 0..P_g,max on the OOL, and P_l = 0."""
+    _step_kernel = 'series_step'
+    _step_outputs = ('fuel_power_w', 'generator_power_w')
+
+    @property
+    def _step_tables(self):
+        return self._pg_row, self._pf_row, self._ool_pg, self._ool_pf
+
+    def _inputs(self, iv, state):
+        """(candidate kernel inputs, per-interval outputs, gear after, F_w) of the intervals.
+
+        Wheel force and the traction motor point with its regenerative limit.
+        """
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)
         v, dt = iv.speed_mps, iv.dt_s
@@ -627,19 +721,25 @@ class SeriesHev(_Hybrid):
         # the APU grid and its fuel are the configuration's; only the load-following point
         # (column k + 1) is the interval's (hybrid_kernel.series_rows)
         sc = _kernel_inputs((mo['motor_power_w'], dt), xp, n)
-        p_g, pf, p_l, pf_ok, pb, dsoc = _kernel_rows(
-            'series_rows', sc, self._kernel_config(), (
-                self._pg_row, self._pf_row, self._ool_pg, self._ool_pf), 6, xp)
-        grid = _ems.Grid(pf_ok, pb, p_l, dsoc, self._forced_on(v, f_w),
-                         dt, v, self._kinetic_offset(iv), traction=(v > 0) & (f_w > 0))
-        self._measured(iv, grid, fixed, series=True)
-        cand = dict(fuel_power_w=pf, terminal_request_w=p_l, generator_power_w=p_g)
         fixed.update({key: mo[key] for key in (
             'motor_torque_nm', 'motor_speed_radps', 'motor_power_w', 'friction_brake_power_w',
             'motor_torque_clipped', 'motor_speed_clipped', 'motor_power_deficit_w')})
         fixed['gear'] = 0 if xp is not np else np.zeros(n, dtype=np.int64)
         fixed['_f_w'] = f_w
-        return grid, cand, fixed, state.gear
+        return sc, fixed, state.gear, f_w
+
+    def candidate_grid(self, iv, state):
+        """Candidates: APU off, APU power grid 0..P_g,max on the OOL, and P_l = 0."""
+        sc, fixed, gear, f_w = self._inputs(iv, state)
+        xp = ops(f_w)
+        v, dt = iv.speed_mps, iv.dt_s
+        p_g, pf, p_l, pf_ok, pb, dsoc = _kernel_rows(
+            'series_rows', sc, self._kernel_config(), self._step_tables, 6, xp)
+        grid = _ems.Grid(pf_ok, pb, p_l, dsoc, self._forced_on(v, f_w),
+                         dt, v, self._kinetic_offset(iv), traction=(v > 0) & (f_w > 0))
+        self._measured(iv, grid, fixed, series=True)
+        cand = dict(fuel_power_w=pf, terminal_request_w=p_l, generator_power_w=p_g)
+        return grid, cand, fixed, gear
 
     def _chosen(self, out, choice):
         """APU operating point on the OOL and the split u = P_g / P_m (2.49)."""

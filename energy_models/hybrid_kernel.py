@@ -29,7 +29,8 @@ import numpy as np
 
 from . import jit
 from .engine import high_load_fuel_power, willans_fuel_power
-from .battery_kernel import chemical_power as battery_chemical_power, interp
+from .battery_kernel import chemical_power as battery_chemical_power, interp, operating_point
+from .ems_kernel import ems_one, I_DT, O_CAP, O_CHOICE, O_SOC_START, O_START, P_START_J
 from .motor import quadratic_power
 
 # per-interval inputs of parallel_rows (columns of sc)
@@ -168,6 +169,97 @@ def series_rows(sc, cf, pg_row, pf_row, ool_pg, ool_pf, out):
             pfg_r[j] = pf_r[j]
 
 
+# outputs of settle (and of the fused steps after the EMS outputs ems_kernel.O_*)
+(T_PL, T_PB, T_I, T_V, T_V0, T_CLIPPED, T_DEFICIT, T_BRAKE, T_FUEL) = range(9)
+N_SETTLE = 9
+N_EMS = 7
+# the chosen candidate's quantities in the fused steps' result, after the settle outputs
+(U_A, U_B, U_C, U_D, U_E) = range(N_EMS + N_SETTLE, N_EMS + N_SETTLE + 5)
+N_STEP = N_EMS + N_SETTLE + 5
+
+
+@jit.jitable
+def settle(req, cap, burn, dt, start_j, soc, bp, ocv_x, ocv_y, r_x, r_y):
+    """The battery at its true SoC for the chosen candidate, and what follows from it.
+
+    ``req``: the chosen candidate's terminal power P_l [W]; ``cap``: the terminal power the
+    EMS lets the battery deliver where the SoC window would be left (NaN elsewhere);
+    ``burn``: an engine start to pay (its energy ``start_j`` [J] spread over ``dt`` [s]).
+    Returns the operating point of :func:`energy_models.battery_kernel.operating_point`
+    for the capped request (P_l, P_b, I_b, V_b, V_b0), whether it was clipped or capped, the
+    battery deficit (requested − delivered P_l) [W], the charge that goes to the friction
+    brakes where the cap refuses it [W] and the start fuel power to add [W].
+    """
+    capped = math.isfinite(cap)
+    p_use = cap if capped else req
+    p_l, p_b, i, v, v0 = operating_point(p_use, soc, bp, ocv_x, ocv_y, r_x, r_y)
+    deficit = (p_use - p_l) + (req - p_use)
+    clipped = 1.0 if (p_l != p_use or capped) else 0.0
+    brake = p_use - req if (capped and req < p_use) else 0.0
+    fuel = start_j / dt if burn else 0.0
+    return p_l, p_b, i, v, v0, clipped, deficit, brake, fuel
+
+
+def settle_rows(req, cap, burn, dt, start_j, soc, bp, ocv_x, ocv_y, r_x, r_y, out):
+    """:func:`settle` on each interval of the batch: ``out[T_*][k]`` filled in."""
+    for k in range(len(req)):
+        r = settle(req[k], cap[k], burn[k] > 0.5, dt[k], start_j, soc[k], bp, ocv_x, ocv_y,
+                   r_x, r_y)
+        for m in range(N_SETTLE):
+            out[m][k] = r[m]
+
+
+@jit.jitable
+def _choose(pfg, pb, pl, ds, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res):
+    """EMS choice (:func:`~energy_models.ems_kernel.ems_one`) and :func:`settle` of one row.
+
+    ``res[0:7]`` receives the EMS outputs (``ems_kernel.O_*``), ``res[7:16]`` those of
+    :func:`settle` (``T_*`` offset by 7); returns the chosen column.
+    """
+    ems_one(pfg, pb, pl, ds, iv, par, flags, ocv_x, ocv_y, r_x, r_y, st, res)
+    j = int(res[O_CHOICE])
+    r = settle(pl[j], res[O_CAP], res[O_START] > 0.5, iv[I_DT], par[P_START_J],
+               res[O_SOC_START], bp, ocv_x, ocv_y, r_x, r_y)
+    for m in range(N_SETTLE):
+        res[N_EMS + m] = r[m]
+    return j
+
+
+def parallel_step(sc, cf, x_row, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res):
+    """One interval of a parallel hybrid in one call: candidates, EMS, battery point.
+
+    :func:`parallel_rows` on the one row ``sc``, the EMS of :func:`_choose` (``iv``, ``par``,
+    ``flags``, ``st`` as for ``ems_kernel.ems_one``; ``bp`` and the four tables: the battery's
+    :meth:`~energy_models.battery.Battery.kernel_args`), then the chosen candidate's P_f,
+    T_e, limited motor torque, P_m and requested motor torque into ``res[U_A:U_E + 1]``.
+    """
+    nc = len(x_row)
+    blk = np.empty((9, 1, nc))
+    parallel_rows(sc, cf, x_row, blk)
+    j = _choose(blk[R_PFG, 0], blk[R_PB, 0], blk[R_PL, 0], blk[R_DS, 0], iv, par, flags,
+                ocv_x, ocv_y, r_x, r_y, bp, st, res)
+    res[U_A], res[U_B], res[U_C] = blk[R_PF, 0, j], blk[R_TE, 0, j], blk[R_TM, 0, j]
+    res[U_D], res[U_E] = blk[R_PM, 0, j], blk[R_TMREQ, 0, j]
+
+
+def series_step(sc, cf, pg_row, pf_row, ool_pg, ool_pf, iv, par, flags, ocv_x, ocv_y, r_x, r_y,
+                bp, st, res):
+    """One interval of a series hybrid in one call (as :func:`parallel_step`).
+
+    The chosen candidate's P_f and P_g go to ``res[U_A]``, ``res[U_B]``.
+    """
+    nc = len(pg_row)
+    blk = np.empty((6, 1, nc))
+    series_rows(sc, cf, pg_row, pf_row, ool_pg, ool_pf, blk)
+    j = _choose(blk[Q_PFG, 0], blk[Q_PB, 0], blk[Q_PL, 0], blk[Q_DS, 0], iv, par, flags,
+                ocv_x, ocv_y, r_x, r_y, bp, st, res)
+    res[U_A], res[U_B] = blk[Q_PF, 0, j], blk[Q_PG, 0, j]
+
+
+jit.jitable(parallel_rows)      # callable from the fused steps' compiled code
+jit.jitable(series_rows)
+
+
 _COMPILED = {}
 
 
@@ -191,17 +283,59 @@ def _warm(name, fn):
     cf = np.zeros(N_CONFIG)
     cf[C_V0] = 1.0
     x = np.zeros(3)
+    one = np.ones(1)
+    bat = (np.zeros(8), one, one, one, one)     # battery kernel_args: lossless-free zeros
+    par = np.ones(21)
+    par[0] = 0.0                                # SoC window 0..1
+    ems = (np.ones(7), par, np.zeros(8, dtype=np.int64))
+    st = np.array([0.5, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1e9, 0.0, 0.0])
     if name == 'parallel_rows':
-        sc = np.ones((1, N_PARALLEL))
-        fn(sc, cf, x, np.zeros((9, 1, 3)))
-    else:
+        fn(np.ones((1, N_PARALLEL)), cf, x, np.zeros((9, 1, 3)))
+    elif name == 'series_rows':
         fn(np.ones((1, N_SERIES)), cf, x, x, np.zeros(2), np.zeros(2), np.zeros((6, 1, 3)))
+    elif name == 'settle_rows':
+        fn(one, one, one, one, 0.0, one, *bat, np.zeros((N_SETTLE, 1)))
+    elif name == 'parallel_step':
+        fn(np.ones((1, N_PARALLEL)), cf, x, *ems, *bat[1:], bat[0], st, np.zeros(N_STEP))
+    else:
+        fn(np.ones((1, N_SERIES)), cf, x, x, np.zeros(2), np.zeros(2), *ems, *bat[1:], bat[0],
+           st, np.zeros(N_STEP))
 
 
 def warm_up():
-    """Compile (or load from the cache) both kernels now; True when they are compiled."""
-    done = [_compiled(name) is not None for name in ('parallel_rows', 'series_rows')]
+    """Compile (or load from the cache) the kernels now; True when they are all compiled."""
+    done = [_compiled(name) is not None for name in ('parallel_rows', 'series_rows',
+                                                     'settle_rows', 'parallel_step',
+                                                     'series_step')]
     return all(done)
+
+
+_FAST = {}
+
+
+def fast(fn):
+    """The machine-code entry of compiled kernel ``fn`` once it has one signature, else ``fn``.
+
+    Numba's dispatcher types every argument on each call (about a quarter of a fused
+    step's call); with a single compiled signature — the online step always passes the same
+    array types — its entry point is called directly. The first call goes through the
+    dispatcher, so a call with other types would have added a signature (and is then always
+    dispatched).
+    """
+    hit = _FAST.get(fn)
+    if hit is not None:
+        return hit
+    sigs = fn.signatures
+    if len(sigs) != 1 or not _FAST.get((fn, 'seen')):
+        _FAST[(fn, 'seen')] = True
+        return fn
+    hit = _FAST[fn] = fn.overloads[sigs[0]].entry_point
+    return hit
+
+
+def compiled(name):
+    """The compiled kernel ``name`` (e.g. ``'parallel_step'``), or None without Numba."""
+    return _compiled(name)
 
 
 def run(name, sc, cf, *tables, n_rows, use_numba=None):
@@ -219,3 +353,19 @@ def run(name, sc, cf, *tables, n_rows, use_numba=None):
     out = [[[0.0] * nc for _ in range(n)] for _ in range(n_rows)]
     globals()[name](sc.tolist(), cf.tolist(), *(np.asarray(t).tolist() for t in tables), out)
     return np.array(out)
+
+
+def run_settle(req, cap, burn, dt, start_j, soc, battery_args, out):
+    """:func:`settle_rows` over the batch's intervals (compiled, or the Python loop on lists).
+
+    ``battery_args``: :meth:`~energy_models.battery.Battery.kernel_args`; ``out``: the
+    (``N_SETTLE`` × n) block, filled in.
+    """
+    fn = _compiled('settle_rows')
+    if fn is not None:
+        fn(req, cap, burn, dt, start_j, soc, *battery_args, out)
+        return
+    rows = [[0.0] * len(req) for _ in range(N_SETTLE)]
+    settle_rows(req.tolist(), cap.tolist(), burn.tolist(), dt.tolist(), start_j, soc.tolist(),
+                *(a.tolist() for a in battery_args), rows)
+    out[...] = rows

@@ -4,8 +4,9 @@ The kernels (:mod:`energy_models.ems_kernel`, :mod:`energy_models.hybrid_kernel`
 :mod:`energy_models.battery_kernel`) are plain Python functions on sequences and floats; the
 component relations they call (quadratic motor (2.36), Willans (2.24), battery (2.39)-(2.41))
 are plain functions marked with :func:`jitable`, the same functions the model classes call on
-floats (and, in a loop, on arrays). When Numba is installed (and ``VEHICLE_ENERGY_NUMBA`` is not ``0``) :func:`njit` compiles a kernel
-with those helpers; otherwise the same source runs as Python.
+floats (and, in a loop, on arrays). When Numba is installed (and ``VEHICLE_ENERGY_NUMBA`` is
+not ``0``) :func:`njit` compiles a kernel with those helpers; otherwise the same source runs
+as Python.
 
 Compiled machine code is cached on disk in a user cache directory, never next to the
 installed package nor in a data directory: ``$NUMBA_CACHE_DIR`` when set, else
