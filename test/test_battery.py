@@ -139,3 +139,47 @@ def test_scalar_view_equals_vectorised_model(model):
             assert sb.current(p, soc) == pytest.approx(op['current_a'][0], rel=1e-12, abs=1e-12)
             i = op['current_a'][0]
             assert sb.terminal_power(i, soc) == pytest.approx(p, rel=1e-9, abs=1e-6)
+
+
+@pytest.mark.parametrize('model', ['circuit', 'efficiency', 'lossless'])
+def test_array_operate_is_the_float_operate_on_each_interval(model):
+    """Battery.operate on arrays (a compiled loop) = the float path, exactly, limits included."""
+    b = Battery(model, 3600.0 * 50, (0.0, 0.5, 1.0), (330.0, 360.0, 390.0), (0.0, 1.0),
+                (0.12, 0.08), 0.93, 0.1, 0.95, 40e3, 30e3, 150.0, 120.0, 300.0, 400.0)
+    rng = np.random.default_rng(3)
+    p, soc = rng.normal(0.0, 5e4, 300), rng.uniform(0.0, 1.0, 300)
+    arr = b.operate(p, soc)
+    for k in range(0, 300, 7):
+        one = b.operate(float(p[k]), float(soc[k]))
+        for key, x in one.items():
+            assert arr[key][k] == x, key
+    # independent checks: P_b = V_b0 I_b; circuit P_l = V_b I_b with V_b = V_b0 - R_b I_b,
+    # efficiency P_b = P_l / η discharging, P_l η charging
+    p_l, p_b = arr['terminal_power_w'], arr['electric_power_w']
+    np.testing.assert_allclose(arr['ocv_v'] * arr['current_a'], p_b, rtol=1e-12)
+    if model == 'efficiency':
+        np.testing.assert_allclose(p_b, np.where(p_l >= 0, p_l / 0.93, p_l * 0.93), rtol=1e-12)
+    elif model == 'lossless':
+        np.testing.assert_array_equal(p_b, p_l)
+    if model == 'circuit':
+        np.testing.assert_allclose(arr['voltage_v'] * arr['current_a'], p_l, rtol=1e-9,
+                                   atol=1e-6)
+        v = arr['voltage_v'][arr['current_a'] > 0]
+        assert v.min() >= 300.0 - 1e-9                  # the minimum terminal voltage holds
+    assert arr['current_a'].max() <= 150.0 + 1e-9 and arr['current_a'].min() >= -120.0 - 1e-9
+    assert arr['terminal_power_w'].max() <= 40e3 + 1e-6
+    assert arr['terminal_power_w'].min() >= -30e3 - 1e-6
+    assert arr['battery_clipped'].any() and not arr['battery_clipped'].all()
+
+
+def test_array_operate_without_numba_equals_compiled(monkeypatch):
+    """The battery loop's Python source on lists = its compiled code."""
+    from energy_models import battery_kernel as bk
+    b = Battery('circuit', 3600.0 * 50, (0.0, 1.0), (330.0, 390.0), (), (0.1,), 0.95, 0.1, 0.95,
+                40e3, 30e3, 0.0, 0.0, 300.0, 0.0)
+    p, soc = np.linspace(-6e4, 6e4, 101), np.linspace(0.05, 0.95, 101)
+    a = b.operate(p, soc)
+    monkeypatch.setattr(bk, '_COMPILED', {'operate_rows': None})
+    c = b.operate(p, soc)
+    for key in a:
+        np.testing.assert_array_equal(a[key], c[key])

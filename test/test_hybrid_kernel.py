@@ -139,17 +139,28 @@ def test_python_kernels_equal_compiled():
 @pytest.mark.parametrize('config', ['hev_parallel', 'hev_series'])
 @pytest.mark.parametrize('name, soc', [('udds', None), ('us06', 0.3)])
 def test_step_without_numba_equals_compiled(config, name, soc, monkeypatch):
-    """The whole one-interval hybrid step in Python (rows and EMS) = the compiled step."""
+    """The whole one-interval hybrid step in Python (rows and EMS) = the compiled step.
+
+    Compiled, the step is one fused call (candidates, EMS, battery point); in Python the
+    same functions run one by one.
+    """
+    if not hk.warm_up():
+        pytest.skip('Numba not available')
+    fused = []
+    real = hk.fast
+    monkeypatch.setattr(hk, 'fast', lambda fn: fused.append(fn) or real(fn))
     t, v, s = cycle(name)
     extra = () if soc is None else (f'battery.soc_init={soc}',)
     runs = []
     for python in (False, True):
         if python:
-            monkeypatch.setattr(hk, '_COMPILED', {'parallel_rows': None, 'series_rows': None})
+            monkeypatch.setattr(hk, '_COMPILED', dict.fromkeys((
+                'parallel_rows', 'series_rows', 'settle_rows', 'parallel_step', 'series_step')))
             monkeypatch.setattr(ems_kernel, 'kernel', lambda use_numba=None: (
                 ems_kernel.ems_loop, False))
         est = OnlineEstimator(powertrain(config, *extra))
         runs.append([est.step(t[k], v[k], s[k]).outputs for k in range(200)][1:])
+    assert len(fused) == 199         # every step of the compiled run took the fused call
     for a, b in zip(*runs):
         assert a == b
     assert any(row['engine_on'] for row in runs[0]) and not all(
@@ -259,3 +270,31 @@ def test_a_failing_compiler_falls_back_to_python(monkeypatch):
     tables = (ps._pg_row, ps._pf_row, ps._ool_pg, ps._ool_pf)
     rows = hk.run('series_rows', sc, ps._kernel_config(), *tables, n_rows=6)
     np.testing.assert_array_equal(rows[hk.Q_PL][0], 2e4 + ps.aux_power_w - rows[hk.Q_PG][0])
+
+
+def test_batch_settle_equals_the_step_settle():
+    """The batch's compiled settle loop = settle on floats, interval by interval, exactly."""
+    if not hk.warm_up():
+        pytest.skip('Numba not available')
+    pt = powertrain(*CONFIGS['limits'])
+    rng = np.random.default_rng(5)
+    n = 200
+    req = rng.normal(0.0, 3e4, n)
+    cap = np.where(rng.random(n) < 0.3, rng.normal(0.0, 2e4, n), np.nan)
+    burn = (rng.random(n) < 0.2).astype(float)
+    dt, soc = rng.choice([0.1, 1.0], n), rng.uniform(0.2, 0.9, n)
+    out = np.empty((hk.N_SETTLE, n))
+    hk.run_settle(req, cap, burn, dt, 1e4, soc, pt.battery.kernel_args(), out)
+    b = pt.battery
+    for k in range(n):
+        ref = hk.settle(float(req[k]), float(cap[k]), burn[k] > 0.5, float(dt[k]), 1e4,
+                        float(soc[k]), b._bp, *b._tables)
+        np.testing.assert_array_equal(out[:, k], np.array(ref, dtype=float))
+    capped = np.isfinite(cap)
+    # independent checks: deficit = request − delivered, the refused charge goes to the brakes
+    np.testing.assert_allclose(out[hk.T_DEFICIT], req - out[hk.T_PL], rtol=1e-12, atol=1e-9)
+    refused = capped & (req < cap)
+    np.testing.assert_array_equal(out[hk.T_BRAKE][refused], (cap - req)[refused])
+    assert (out[hk.T_BRAKE][~refused] == 0).all()
+    np.testing.assert_array_equal(out[hk.T_FUEL], np.where(burn > 0.5, 1e4 / dt, 0.0))
+    assert (out[hk.T_CLIPPED][capped] == 1.0).all()
