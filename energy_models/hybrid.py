@@ -497,8 +497,10 @@ class _Hybrid(Powertrain):
         return out
 
     def _finish(self, out, res, capped, choice, soc_start, soc_end, engine_start, n, xp):
-        """The outputs after the choice: :func:`~energy_models.hybrid_kernel.settle`'s
-        ``res`` (its ``T_*`` values), SoC, engine state, the architecture's quantities.
+        """Fill in the outputs that follow the choice (battery point, SoC, engine state).
+
+        ``res``: the values of :func:`~energy_models.hybrid_kernel.settle` (``T_*``); then the
+        architecture's quantities (:meth:`_chosen`) and the measured sources.
         """
         hk = _hybrid_kernel
         out['fuel_power_w'] = out['fuel_power_w'] + res[hk.T_FUEL]
