@@ -220,16 +220,8 @@ def rows_kernel(name):
     the caller converts to lists for speed).
     """
     if name not in _COMPILED:
-        fn = jit.njit(globals()[name])
-        if fn is not None:
-            try:
-                _warm(name, fn)
-            except Exception as exc:    # noqa: BLE001 - any Numba failure: Python runs
-                import warnings
-                warnings.warn(f'Numba could not compile {name} ({exc!r}); using Python',
-                              RuntimeWarning, stacklevel=3)
-                fn = None
-        _COMPILED[name] = fn
+        _COMPILED[name] = jit.compile_or_none(globals()[name], lambda fn: _warm(name, fn),
+                                              name)
     fn = _COMPILED[name]
     return (fn, True) if fn is not None else (globals()[name], False)
 

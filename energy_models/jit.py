@@ -116,3 +116,22 @@ def njit(fn):
         return numba.njit(cache=True, nogil=True)(fn)
     finally:
         config.CACHE_DIR = saved
+
+
+def compile_or_none(fn, warm, name):
+    """:func:`njit` of ``fn`` called once by ``warm(compiled)``, or None (then Python runs).
+
+    Without Numba, or when compiling (or the warm-up call) fails: None, the failure reported
+    once as a RuntimeWarning.
+    """
+    compiled = njit(fn)
+    if compiled is None:
+        return None
+    try:
+        warm(compiled)
+    except Exception as exc:    # noqa: BLE001 - any Numba failure: the Python source runs
+        import warnings
+        warnings.warn(f'Numba could not compile {name} ({exc!r}); using Python',
+                      RuntimeWarning, stacklevel=4)
+        return None
+    return compiled
