@@ -37,7 +37,7 @@ from . import hybrid_kernel as _hybrid_kernel
 from . import motor as _motor
 from .elementwise import as_values, ops
 from .params import BOOL, ConfigError, FLOAT, INT, Param
-from .vehicle import _common, _source, Powertrain, PowertrainState
+from .vehicle import _common, _source, Powertrain, PowertrainState, SOURCE_ESTIMATED
 
 _HEV = ('hev_parallel', 'hev_series')
 
@@ -78,7 +78,9 @@ PARAMETERS = (
 )
 
 # Operating modes σ per interval (FACE (2.56) groups by gear and mode).
-MODE_STOP, MODE_EV, MODE_ENGINE, MODE_BOOST, MODE_RECHARGE, MODE_BRAKING = range(6)
+MODE_STOP, MODE_EV, MODE_ENGINE, MODE_BOOST, MODE_RECHARGE, MODE_BRAKING = (
+    _hybrid_kernel.MODE_STOP, _hybrid_kernel.MODE_EV, _hybrid_kernel.MODE_ENGINE,
+    _hybrid_kernel.MODE_BOOST, _hybrid_kernel.MODE_RECHARGE, _hybrid_kernel.MODE_BRAKING)
 MODE_NAMES = ('stop', 'ev', 'engine', 'boost', 'recharge', 'braking')
 
 
@@ -308,6 +310,7 @@ class _Hybrid(Powertrain):
                 v0, r, p_max, _ems_kernel.BATTERY_MODELS.index(b.model), b.efficiency,
                 -1.0 / (self._v0_nom * b.capacity_c))
             cf[hk.C_APUMAX] = getattr(self, 'apu_max_power_w', 0.0)
+            cf[hk.C_ETA], cf[hk.C_RW] = self.efficiency, self.wheel_radius_m
             self._cf = (s_nom, cf)
         return self._cf[1]
 
@@ -342,36 +345,46 @@ class _Hybrid(Powertrain):
 
     def _run_fused(self, step, iv, state):
         """:meth:`run` on one interval by ``hybrid_kernel.parallel_step``/``series_step``."""
-        hk, ek = _hybrid_kernel, _ems_kernel
-        sc, fixed, last_gear, f_w = self._inputs(iv, state)
-        v, dt = iv.speed_mps, iv.dt_s
-        params = self.ems
-        use_trac = bool(params.traction_stop_margin * params.engine_start_energy_j)
-        use_offs = bool(params.kinetic_reference_factor)
-        par, flags, _ = _ems._loop_constants(params, self.battery, self.soc_window, use_trac,
-                                             use_offs, False)
+        sc, out, last_gear, f_w = self._inputs(iv, state, True)
+        v = iv.speed_mps
+        fc = self._fused_constants()
+        params, use_trac, use_offs, head, tail = fc
         b = _STEP.__dict__.get('buffers')
         if b is None:
+            ek = _ems_kernel
             b = _STEP.buffers = (np.zeros(ek.I_MEAS_ON + 1), np.zeros(ek.S_DIST + 1),
-                                 np.zeros(hk.N_STEP))
+                                 np.zeros(_hybrid_kernel.N_STEP))
         ivec, st, res = b
-        ivec[:] = (dt, v, self._forced_on(v, f_w), use_trac and v > 0 and f_w > 0,
+        ivec[:] = (iv.dt_s, v, self._forced_on(v, f_w), use_trac and v > 0 and f_w > 0,
                    self._kinetic_offset(iv) if use_offs else 0.0, 0.0, 0.0)
         st[:] = state.loop_vector(params)
-        bat = self.battery.kernel_args()
-        _hybrid_kernel.fast(step)(sc, self._kernel_config(), *self._step_tables, ivec, par,
-                                  flags, *bat[1:], bat[0], st, res)
-        r = res.tolist()
-        choice = int(r[ek.O_CHOICE])
-        start = r[ek.O_START] > 0.5
-        out = dict(fixed)
-        out.update(zip(self._step_outputs, r[hk.U_A:hk.U_A + len(self._step_outputs)]))
-        settled = r[hk.N_EMS:hk.N_EMS + hk.N_SETTLE]
-        settled[hk.T_CLIPPED] = settled[hk.T_CLIPPED] > 0.5
-        self._finish(out, settled, math.isfinite(r[ek.O_CAP]), choice, r[ek.O_SOC_START],
-                     r[ek.O_SOC], start, 1, ops(v))
-        out.update(equivalence_factor=r[ek.O_ZETA], soc_reference=r[ek.O_REF])
+        _hybrid_kernel.fast(step)(sc, *head, ivec, *tail, st, res)
+        self._fused_outputs(out, res.tolist(), v)
         return out, state.with_vector(st.tolist(), last_gear)
+
+    def _fused_constants(self):
+        """What the fused step passes unchanged from one interval to the next (per config).
+
+        (EMS parameters, traction-stop and kinetic-offset switches, the arguments before the
+        interval vector, those after it up to the state): rebuilt when ``with_ems`` changed
+        the EMS parameters.
+        """
+        fc = self.__dict__.get('_fc_step')
+        params = self.ems
+        if fc is None or fc[0] is not params:
+            use_trac = bool(params.traction_stop_margin * params.engine_start_energy_j)
+            use_offs = bool(params.kinetic_reference_factor)
+            par, flags, _ = _ems._loop_constants(params, self.battery, self.soc_window,
+                                                 use_trac, use_offs, False)
+            bat = self.battery.kernel_args()
+            fc = self._fc_step = (params, use_trac, use_offs,
+                                  (self._kernel_config(), *self._step_tables),
+                                  (par, flags, *bat[1:], bat[0]))
+        return fc
+
+    def _fused_outputs(self, out, r, v):
+        """The outputs of the fused step's result ``r`` (a list) added to ``out``."""
+        raise NotImplementedError
 
     def _measured(self, iv, grid, fixed, series=False):
         """Measured operating points (CAN) where they determine both P_f and P_l.
@@ -561,18 +574,30 @@ class ParallelHev(_Hybrid):
         self.through_gearbox = cfg['hybrid.motor_through_gearbox']
 
     _step_kernel = 'parallel_step'
-    _step_outputs = ('fuel_power_w', 'engine_torque_nm', 'motor_torque_nm', 'motor_power_w',
-                     '_t_m_req')
+    _fused_keys = _hybrid_kernel.PARALLEL_OUTPUTS[:-2]
+
+    def _fused_outputs(self, out, r, v):
+        """The outputs of ``hybrid_kernel.parallel_step`` (its ``PARALLEL_OUTPUTS``)."""
+        hk = _hybrid_kernel
+        out.update(zip(self._fused_keys, r[hk.V_OUT:]))
+        for key in ('battery_clipped', 'soc_out_of_window', 'engine_on', 'engine_start',
+                    'motor_torque_clipped'):
+            out[key] = out[key] > 0.5
+        out['hybrid_mode'] = int(out['hybrid_mode'])
+        out['motor_source'] = out['engine_source'] = SOURCE_ESTIMATED
+        out['equivalence_factor'], out['soc_reference'] = r[-2], r[-1]
 
     @property
     def _step_tables(self):
         return (self._x_row,)
 
-    def _inputs(self, iv, state):
+    def _inputs(self, iv, state, fused=False):
         """(candidate kernel inputs, per-interval outputs, gear after, F_w) of the intervals.
 
         Wheel force, gear, the engine-off motor point with its regenerative limit, the
         engine's speed and torque limits: arrays (batch) or floats (one interval).
+        ``fused``: for the fused step, whose kernel finishes the outputs from the inputs
+        (the per-interval outputs without the quantities only :meth:`_chosen` reads).
         """
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)
@@ -605,16 +630,20 @@ class ParallelHev(_Hybrid):
         w_m_on = xp.where(charge_stop, self.motor_ratio * eng.idle_speed_radps, w_m)
         # the candidates (hybrid_kernel.parallel_rows): engine off = the motor alone; engine
         # over-speed (traction, not coupled): engine off only
+        # (then what the fused step's hybrid_kernel.parallel_chosen reads)
         sc = _kernel_inputs((
             t_max, t_req, ratio_em, mo['motor_torque_nm'], mo['motor_power_w'], plain, w_m_on,
             self.motor.max_torque(w_m_on), ev_ok, traction & xp.logical_not(coupled), coupled,
-            w_e, t_full, dt), xp, len(iv))
-        fixed.update(gear=gears, motor_speed_radps=w_m, _w_m_on=w_m_on,
+            w_e, t_full, dt, f_w, gamma_e, gamma_m, w_m, mo['motor_power_deficit_w'],
+            mo['motor_torque_clipped'], mo['friction_brake_power_w']), xp, len(iv))
+        fixed.update(gear=gears, motor_speed_radps=w_m,
                      motor_speed_clipped=mo['motor_speed_clipped'],
-                     friction_brake_power_w=mo['friction_brake_power_w'],
-                     _w_e=w_e, _t_req=t_req, _gamma_e=gamma_e, _gamma_m=gamma_m,
-                     _traction=traction, _ev_clipped=mo['motor_torque_clipped'],
-                     _ev_deficit=mo['motor_power_deficit_w'], _f_w=f_w)
+                     friction_brake_power_w=mo['friction_brake_power_w'])
+        if not fused:
+            fixed.update(_w_m_on=w_m_on, _w_e=w_e, _t_req=t_req, _gamma_e=gamma_e,
+                         _gamma_m=gamma_m, _traction=traction,
+                         _ev_clipped=mo['motor_torque_clipped'],
+                         _ev_deficit=mo['motor_power_deficit_w'], _f_w=f_w)
         return sc, fixed, last_gear, f_w
 
     def candidate_grid(self, iv, state):
@@ -637,38 +666,34 @@ class ParallelHev(_Hybrid):
         return grid, cand, fixed, last_gear
 
     def _chosen(self, out, choice):
-        """Per-interval quantities that follow from the chosen candidates."""
-        on = choice > 0
-        t_req, traction, v = out.pop('_t_req'), out.pop('_traction'), out['speed_mps']
-        xp = ops(v)
-        t_e, t_m = out['engine_torque_nm'], out['motor_torque_nm']
-        t_m_req = out.pop('_t_m_req')
-        g_e, g_m, f_w = out.pop('_gamma_e'), out.pop('_gamma_m'), out.pop('_f_w')
-        out['engine_speed_radps'] = xp.where(on, out.pop('_w_e'), 0.0)
-        out['motor_speed_radps'] = xp.where(on, out.pop('_w_m_on'), out['motor_speed_radps'])
-        u = xp.where(traction & (t_req != 0), t_e / xp.where(t_req != 0, t_req, 1.0), 0.0)
-        out['split_u'] = u
-        out['hybrid_mode'] = classify_modes(v, f_w, u)
-        f_deliv = (t_e * g_e + t_m * g_m) * self.efficiency / self.wheel_radius_m
-        deficit = xp.where(traction, xp.maximum(f_w - f_deliv, 0.0) * v, 0.0)
-        out['engine_power_deficit_w'] = xp.where(on, deficit, out.pop('_ev_deficit'))
-        clipped = abs(t_m - t_m_req) > 1e-9 * (1.0 + abs(t_m_req))
-        out['motor_torque_clipped'] = xp.where(on, clipped, out.pop('_ev_clipped'))
+        """Per-interval quantities that follow from the chosen candidates.
+
+        :func:`energy_models.hybrid_kernel.parallel_chosen` (on floats, or per interval in a
+        loop), the function the fused step calls.
+        """
+        args = (choice > 0, out.pop('_traction'), out['speed_mps'], out.pop('_f_w'),
+                out.pop('_t_req'), out['engine_torque_nm'], out['motor_torque_nm'],
+                out.pop('_t_m_req'), out.pop('_gamma_e'), out.pop('_gamma_m'), self.efficiency,
+                self.wheel_radius_m, out.pop('_w_e'), out.pop('_w_m_on'),
+                out['motor_speed_radps'], out.pop('_ev_deficit'), out.pop('_ev_clipped'))
+        if ops(out['speed_mps']) is np:
+            res = _hybrid_kernel.run_chosen(*args)
+        else:
+            res = _hybrid_kernel.parallel_chosen(*args)
+        (out['engine_speed_radps'], out['motor_speed_radps'], out['split_u'], out['hybrid_mode'],
+         out['engine_power_deficit_w'], out['motor_torque_clipped']) = res
 
 
 def classify_modes(speed_mps, wheel_force_n, u):
     """Operating mode σ per interval, as used by FACE (2.56).
 
     Stop (v = 0), braking (F_w < 0), EV (u = 0), engine only (u = 1), boost (0 < u < 1),
-    recharge (u > 1).
+    recharge (u > 1): :func:`energy_models.hybrid_kernel.hybrid_mode` per interval.
     """
-    # the first rule that holds wins (as np.select); arrays (int8) or floats (int)
-    xp = ops(speed_mps, u)
-    mode = xp.where(u < 1.0, MODE_BOOST, MODE_RECHARGE)
-    mode = xp.where(abs(u - 1.0) <= 1e-9, MODE_ENGINE, mode)
-    mode = xp.where(u <= 1e-12, MODE_EV, mode)
-    mode = xp.where(wheel_force_n < 0, MODE_BRAKING, mode)
-    return _int8(xp, xp.where(speed_mps <= 0, MODE_STOP, mode))
+    # arrays (int8, the same function in a loop) or floats (int)
+    if ops(speed_mps, wheel_force_n, u) is not np:
+        return _hybrid_kernel.hybrid_mode(speed_mps, wheel_force_n, u)
+    return _hybrid_kernel.run_modes(speed_mps, wheel_force_n, u)
 
 
 class SeriesHev(_Hybrid):
@@ -701,16 +726,26 @@ class SeriesHev(_Hybrid):
         return np.interp(p_g, self.ool['generator_power_w'], self.ool['fuel_power_w'])
 
     _step_kernel = 'series_step'
-    _step_outputs = ('fuel_power_w', 'generator_power_w')
+
+    def _fused_outputs(self, out, r, v):
+        """The outputs of ``hybrid_kernel.series_step``: its P_f, P_g, EMS and settle values."""
+        hk, ek = _hybrid_kernel, _ems_kernel
+        out['fuel_power_w'], out['generator_power_w'] = r[hk.U_A], r[hk.U_B]
+        settled = r[hk.N_EMS:hk.N_EMS + hk.N_SETTLE]
+        settled[hk.T_CLIPPED] = settled[hk.T_CLIPPED] > 0.5
+        self._finish(out, settled, math.isfinite(r[ek.O_CAP]), int(r[ek.O_CHOICE]),
+                     r[ek.O_SOC_START], r[ek.O_SOC], r[ek.O_START] > 0.5, 1, ops(v))
+        out.update(equivalence_factor=r[ek.O_ZETA], soc_reference=r[ek.O_REF])
 
     @property
     def _step_tables(self):
         return self._pg_row, self._pf_row, self._ool_pg, self._ool_pf
 
-    def _inputs(self, iv, state):
+    def _inputs(self, iv, state, fused=False):
         """(candidate kernel inputs, per-interval outputs, gear after, F_w) of the intervals.
 
-        Wheel force and the traction motor point with its regenerative limit.
+        Wheel force and the traction motor point with its regenerative limit (``fused``: as
+        for the parallel hybrid; the series step needs the same).
         """
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)

@@ -30,18 +30,23 @@ import numpy as np
 from . import jit
 from .engine import high_load_fuel_power, willans_fuel_power
 from .battery_kernel import chemical_power as battery_chemical_power, interp, operating_point
-from .ems_kernel import ems_one, I_DT, O_CAP, O_CHOICE, O_SOC_START, O_START, P_START_J
+from .ems_kernel import (ems_one, I_DT, I_V, O_CAP, O_CHOICE, O_REF, O_SOC, O_SOC_START, O_START,
+                         O_ZETA, P_SOC_MAX, P_SOC_MIN, P_START_J)
 from .motor import quadratic_power
 
 # per-interval inputs of parallel_rows (columns of sc)
 (A_TMAX, A_TREQ, A_RATIO, A_TEV, A_PEV, A_PLAIN, A_WMON, A_TLIM, A_EVOK, A_BLOCK, A_COUPLED,
  A_WE, A_TFULL, A_DT) = range(14)
-N_PARALLEL = 14
+# ... and those only the fused step reads (the chosen candidate's quantities, outputs passed on)
+(A_FW, A_GE, A_GM, A_WM, A_EVDEF, A_EVCLIP, A_FB) = range(14, 21)
+N_PARALLEL = 21
 # configuration vector of both kernels
 (C_AUX, C_PLMIN, C_PLMAX, C_EAUX, C_IDLE, C_HLFRAC, C_HLFAC, C_KM0, C_KM1, C_KM2, C_KM3,
  C_KM4, C_KM5, C_KM6, C_KE0, C_KE1, C_KE2, C_KE3, C_KE4, C_V0, C_R, C_PMAX, C_MODEL, C_EFF,
- C_DSOC, C_APUMAX) = range(26)
-N_CONFIG = 26
+ C_DSOC, C_APUMAX, C_ETA, C_RW) = range(28)
+N_CONFIG = 28
+# operating modes σ per interval (FACE (2.56) groups by gear and mode), see hybrid_mode
+MODE_STOP, MODE_EV, MODE_ENGINE, MODE_BOOST, MODE_RECHARGE, MODE_BRAKING = range(6)
 # rows of the parallel output block (ROW_* × n × (K + 2))
 (R_TE, R_TMREQ, R_TM, R_PM, R_PL, R_PF, R_PFG, R_PB, R_DS) = range(9)
 # rows of the series output block
@@ -56,6 +61,68 @@ def _battery_ok(p_l, lo, hi):
     """P_l within the battery's terminal-power window over the SoC window, to round-off."""
     tol = 5e-10
     return p_l >= lo - tol * abs(lo) and p_l <= hi + tol * abs(hi)
+
+
+@jit.jitable
+def hybrid_mode(v, f_w, u):
+    """Operating mode σ of one interval, as used by FACE (2.56) (``MODE_*``).
+
+    The first rule that holds: stop (v = 0), braking (F_w < 0), EV (u = 0), engine only
+    (u = 1), boost (0 < u < 1), recharge (u > 1). ``v`` [m/s], ``f_w`` [N], ``u`` split ratio.
+    """
+    if v <= 0.0:
+        return MODE_STOP
+    if f_w < 0.0:
+        return MODE_BRAKING
+    if u <= 1e-12:
+        return MODE_EV
+    if abs(u - 1.0) <= 1e-9:
+        return MODE_ENGINE
+    return MODE_BOOST if u < 1.0 else MODE_RECHARGE
+
+
+@jit.jitable
+def parallel_chosen(on, traction, v, f_w, t_req, t_e, t_m, t_m_req, g_e, g_m, eff, r_w, w_e,
+                    w_m_on, w_m, ev_deficit, ev_clipped):
+    """Quantities of one parallel-hybrid interval that follow from the chosen candidate.
+
+    ``on``: engine on (a candidate other than engine off); ``traction``: v > 0 and F_w ≥ 0;
+    ``t_req`` the engine-side torque demand, ``t_e``, ``t_m``, ``t_m_req`` the chosen engine,
+    motor and requested motor torques [N m]; ``g_e``, ``g_m`` the engine and motor ratios,
+    ``eff`` η_t, ``r_w`` [m]; ``w_e``, ``w_m_on`` the engine and motor speeds engine on,
+    ``w_m`` the motor speed engine off [rad/s]; ``ev_deficit`` [W] and ``ev_clipped`` of the
+    engine-off motor point. Returns (engine speed, motor speed, split u = T_e/T_req (2.47),
+    mode (:func:`hybrid_mode`), power deficit [W] (the wheel force not delivered,
+    F_w − (T_e γ_e + T_m γ_m) η_t / r_w, times v), motor torque clipped).
+    """
+    u = t_e / t_req if (traction and t_req != 0.0) else 0.0
+    mode = hybrid_mode(v, f_w, u)
+    if not on:
+        return 0.0, w_m, u, mode, ev_deficit, ev_clipped
+    d = f_w - (t_e * g_e + t_m * g_m) * eff / r_w
+    d = 0.0 if 0.0 > d else d
+    deficit = d * v if traction else 0.0
+    clipped = abs(t_m - t_m_req) > 1e-9 * (1.0 + abs(t_m_req))
+    return w_e, w_m_on, u, mode, deficit, clipped
+
+
+def chosen_rows(on, traction, v, f_w, t_req, t_e, t_m, t_m_req, g_e, g_m, eff, r_w, w_e,
+                w_m_on, w_m, ev_deficit, ev_clipped, out):
+    """:func:`parallel_chosen` on each interval of the batch (flags as 0/1 floats).
+
+    ``out``: the (6 × n) block of its results (modes and flags as floats), filled in.
+    """
+    for k in range(len(v)):
+        r = parallel_chosen(on[k] > 0.5, traction[k] > 0.5, v[k], f_w[k], t_req[k], t_e[k],
+                            t_m[k], t_m_req[k], g_e[k], g_m[k], eff, r_w, w_e[k], w_m_on[k],
+                            w_m[k], ev_deficit[k], ev_clipped[k] > 0.5)
+        out[0][k], out[1][k], out[2][k], out[3][k], out[4][k], out[5][k] = r
+
+
+def mode_rows(v, f_w, u, out):
+    """:func:`hybrid_mode` on each interval of the batch into ``out``."""
+    for k in range(len(v)):
+        out[k] = hybrid_mode(v[k], f_w[k], u[k])
 
 
 def parallel_rows(sc, cf, x_row, out):
@@ -173,9 +240,19 @@ def series_rows(sc, cf, pg_row, pf_row, ool_pg, ool_pf, out):
 (T_PL, T_PB, T_I, T_V, T_V0, T_CLIPPED, T_DEFICIT, T_BRAKE, T_FUEL) = range(9)
 N_SETTLE = 9
 N_EMS = 7
-# the chosen candidate's quantities in the fused steps' result, after the settle outputs
-(U_A, U_B, U_C, U_D, U_E) = range(N_EMS + N_SETTLE, N_EMS + N_SETTLE + 5)
-N_STEP = N_EMS + N_SETTLE + 5
+# the chosen candidate's quantities in the series step's result, after the settle outputs
+(U_A, U_B) = range(N_EMS + N_SETTLE, N_EMS + N_SETTLE + 2)
+# the outputs of the parallel step (res[V_OUT:], in the order of the step's outputs; flags
+# and the mode as floats)
+PARALLEL_OUTPUTS = (
+    'motor_speed_radps', 'friction_brake_power_w', 'fuel_power_w', 'engine_torque_nm',
+    'motor_torque_nm', 'motor_power_w', 'terminal_power_w', 'electric_power_w', 'current_a',
+    'voltage_v', 'ocv_v', 'battery_clipped', 'battery_deficit_w', 'soc_start', 'soc',
+    'soc_out_of_window', 'engine_on', 'engine_start', 'engine_speed_radps', 'split_u',
+    'hybrid_mode', 'engine_power_deficit_w', 'motor_torque_clipped', 'equivalence_factor',
+    'soc_reference')
+V_OUT = N_EMS + N_SETTLE + 2
+N_STEP = V_OUT + len(PARALLEL_OUTPUTS)
 
 
 @jit.jitable
@@ -226,20 +303,40 @@ def _choose(pfg, pb, pl, ds, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res
 
 
 def parallel_step(sc, cf, x_row, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res):
-    """One interval of a parallel hybrid in one call: candidates, EMS, battery point.
+    """One interval of a parallel hybrid in one call: candidates, EMS, battery point, outputs.
 
     :func:`parallel_rows` on the one row ``sc``, the EMS of :func:`_choose` (``iv``, ``par``,
     ``flags``, ``st`` as for ``ems_kernel.ems_one``; ``bp`` and the four tables: the battery's
-    :meth:`~energy_models.battery.Battery.kernel_args`), then the chosen candidate's P_f,
-    T_e, limited motor torque, P_m and requested motor torque into ``res[U_A:U_E + 1]``.
+    :meth:`~energy_models.battery.Battery.kernel_args`), then :func:`parallel_chosen`: the
+    interval's outputs :data:`PARALLEL_OUTPUTS` into ``res[V_OUT:]`` (flags and the mode as
+    floats), in the order of the outputs of the step.
     """
     nc = len(x_row)
     blk = np.empty((9, 1, nc))
     parallel_rows(sc, cf, x_row, blk)
     j = _choose(blk[R_PFG, 0], blk[R_PB, 0], blk[R_PL, 0], blk[R_DS, 0], iv, par, flags,
                 ocv_x, ocv_y, r_x, r_y, bp, st, res)
-    res[U_A], res[U_B], res[U_C] = blk[R_PF, 0, j], blk[R_TE, 0, j], blk[R_TM, 0, j]
-    res[U_D], res[U_E] = blk[R_PM, 0, j], blk[R_TMREQ, 0, j]
+    s = sc[0]
+    t_e, t_m, t_mr = blk[R_TE, 0, j], blk[R_TM, 0, j], blk[R_TMREQ, 0, j]
+    on = j > 0
+    w_e, w_m, u, mode, deficit, clipped = parallel_chosen(
+        on, s[A_COUPLED] > 0.5 or s[A_BLOCK] > 0.5, iv[I_V], s[A_FW], s[A_TREQ], t_e, t_m, t_mr,
+        s[A_GE], s[A_GM], cf[C_ETA], cf[C_RW], s[A_WE], s[A_WMON], s[A_WM], s[A_EVDEF],
+        s[A_EVCLIP] > 0.5)
+    fb = s[A_FB]
+    if math.isfinite(res[O_CAP]):   # the charge the SoC window refuses goes to the brakes
+        fb = fb + res[N_EMS + T_BRAKE]
+    soc = res[O_SOC]
+    o = res[V_OUT:]
+    o[0], o[1], o[2], o[3], o[4] = w_m, fb, blk[R_PF, 0, j] + res[N_EMS + T_FUEL], t_e, t_m
+    o[5] = blk[R_PM, 0, j]
+    for m in range(T_CLIPPED + 1):      # P_l, P_b, I_b, V_b, V_b0, clipped
+        o[6 + m] = res[N_EMS + m]
+    o[12], o[13], o[14] = res[N_EMS + T_DEFICIT], res[O_SOC_START], soc
+    o[15] = 1.0 if (soc < par[P_SOC_MIN] - 1e-9 or soc > par[P_SOC_MAX] + 1e-9) else 0.0
+    o[16], o[17], o[18], o[19] = 1.0 if on else 0.0, res[O_START], w_e, u
+    o[20], o[21], o[22] = mode, deficit, 1.0 if clipped else 0.0
+    o[23], o[24] = res[O_ZETA], res[O_REF]
 
 
 def series_step(sc, cf, pg_row, pf_row, ool_pg, ool_pf, iv, par, flags, ocv_x, ocv_y, r_x, r_y,
@@ -261,6 +358,8 @@ jit.jitable(series_rows)
 
 
 _COMPILED = {}
+KERNELS = ('parallel_rows', 'series_rows', 'settle_rows', 'chosen_rows', 'mode_rows',
+           'parallel_step', 'series_step')
 
 
 def _compiled(name):
@@ -273,7 +372,7 @@ def _compiled(name):
 def _warm(name, fn):
     """One call on a tiny input: the compile (or the cache load) happens now."""
     cf = np.zeros(N_CONFIG)
-    cf[C_V0] = 1.0
+    cf[C_V0] = cf[C_RW] = 1.0
     x = np.zeros(3)
     one = np.ones(1)
     bat = (np.zeros(8), one, one, one, one)     # battery kernel_args: lossless-free zeros
@@ -287,6 +386,10 @@ def _warm(name, fn):
         fn(np.ones((1, N_SERIES)), cf, x, x, np.zeros(2), np.zeros(2), np.zeros((6, 1, 3)))
     elif name == 'settle_rows':
         fn(one, one, one, one, 0.0, one, *bat, np.zeros((N_SETTLE, 1)))
+    elif name == 'chosen_rows':
+        fn(*(one,) * 10, 1.0, 1.0, *(one,) * 5, np.zeros((6, 1)))
+    elif name == 'mode_rows':
+        fn(one, one, one, np.zeros(1))
     elif name == 'parallel_step':
         fn(np.ones((1, N_PARALLEL)), cf, x, *ems, *bat[1:], bat[0], st, np.zeros(N_STEP))
     else:
@@ -296,9 +399,7 @@ def _warm(name, fn):
 
 def warm_up():
     """Compile (or load from the cache) the kernels now; True when they are all compiled."""
-    done = [_compiled(name) is not None for name in ('parallel_rows', 'series_rows',
-                                                     'settle_rows', 'parallel_step',
-                                                     'series_step')]
+    done = [_compiled(name) is not None for name in KERNELS]
     return all(done)
 
 
@@ -361,3 +462,42 @@ def run_settle(req, cap, burn, dt, start_j, soc, battery_args, out):
     settle_rows(req.tolist(), cap.tolist(), burn.tolist(), dt.tolist(), start_j, soc.tolist(),
                 *(a.tolist() for a in battery_args), rows)
     out[...] = rows
+
+
+def run_chosen(on, traction, v, f_w, t_req, t_e, t_m, t_m_req, g_e, g_m, eff, r_w, w_e, w_m_on,
+               w_m, ev_deficit, ev_clipped):
+    """:func:`chosen_rows` over the batch's intervals (compiled, or the Python loop on lists).
+
+    Per-interval arguments: arrays of n (flags as booleans or 0/1); ``eff``, ``r_w``:
+    floats. Returns the six results of :func:`parallel_chosen` as arrays (engine and motor
+    speed, split, mode as int8, deficit, clipped as bool).
+    """
+    per = [np.ascontiguousarray(x, dtype=float) for x in (
+        on, traction, v, f_w, t_req, t_e, t_m, t_m_req, g_e, g_m)]
+    rest = [np.ascontiguousarray(x, dtype=float) for x in (
+        w_e, w_m_on, w_m, ev_deficit, ev_clipped)]
+    n = len(per[2])
+    out = np.empty((6, n))
+    fn = _compiled('chosen_rows')
+    if fn is not None:
+        fn(*per, float(eff), float(r_w), *rest, out)
+    else:
+        rows = [[0.0] * n for _ in range(6)]
+        chosen_rows(*(a.tolist() for a in per), float(eff), float(r_w),
+                    *(a.tolist() for a in rest), rows)
+        out[...] = rows
+    return out[0], out[1], out[2], out[3].astype(np.int8), out[4], out[5] > 0.5
+
+
+def run_modes(v, f_w, u):
+    """:func:`mode_rows` over the batch's intervals: the modes as an int8 array."""
+    v, f_w, u = (np.ascontiguousarray(x, dtype=float) for x in np.broadcast_arrays(v, f_w, u))
+    out = np.empty(len(v))
+    fn = _compiled('mode_rows')
+    if fn is not None:
+        fn(v, f_w, u, out)
+    else:
+        rows = [0.0] * len(v)
+        mode_rows(v.tolist(), f_w.tolist(), u.tolist(), rows)
+        out[:] = rows
+    return out.astype(np.int8)
