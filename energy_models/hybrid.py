@@ -357,10 +357,12 @@ class _Hybrid(Powertrain):
         ivec, st, res = b
         ivec[:] = (iv.dt_s, v, self._forced_on(v, f_w), use_trac and v > 0 and f_w > 0,
                    self._kinetic_offset(iv) if use_offs else 0.0, 0.0, 0.0)
-        st[:] = state.loop_vector(params)
+        if state is not _STEP.__dict__.get('last'):   # else st holds it (the last result)
+            st[:] = state.loop_vector(params)
         _hybrid_kernel.fast(step)(sc, *head, ivec, *tail, st, res)
-        self._fused_outputs(out, res.tolist(), v)
-        return out, state.with_vector(st.tolist(), last_gear)
+        self._fused_outputs(out, res.tolist())
+        new = _STEP.last = state.with_vector(st.tolist(), last_gear)
+        return out, new
 
     def _fused_constants(self):
         """What the fused step passes unchanged from one interval to the next (per config).
@@ -378,13 +380,23 @@ class _Hybrid(Powertrain):
                                                  use_trac, use_offs, False)
             bat = self.battery.kernel_args()
             fc = self._fc_step = (params, use_trac, use_offs,
-                                  (self._kernel_config(), *self._step_tables),
+                                  (self._kernel_config(), *self._fused_tables),
                                   (par, flags, *bat[1:], bat[0]))
         return fc
 
-    def _fused_outputs(self, out, r, v):
-        """The outputs of the fused step's result ``r`` (a list) added to ``out``."""
-        raise NotImplementedError
+    _fused_keys = ()        # the fused step's outputs (hybrid_kernel.*_OUTPUTS) but ζ, ref
+    _fused_flags = ('battery_clipped', 'soc_out_of_window', 'engine_on', 'engine_start')
+
+    def _fused_outputs(self, out, r):
+        """The outputs of the fused step's result ``r`` (a list) added to ``out`` in order."""
+        k = _hybrid_kernel.V_OUT
+        n = len(self._fused_keys)
+        out.update(zip(self._fused_keys, r[k:k + n]))
+        for key in self._fused_flags:
+            out[key] = out[key] > 0.5
+        out['hybrid_mode'] = int(out['hybrid_mode'])
+        out['motor_source'] = out['engine_source'] = SOURCE_ESTIMATED
+        out['equivalence_factor'], out['soc_reference'] = r[k + n], r[k + n + 1]
 
     def _measured(self, iv, grid, fixed, series=False):
         """Measured operating points (CAN) where they determine both P_f and P_l.
@@ -575,20 +587,10 @@ class ParallelHev(_Hybrid):
 
     _step_kernel = 'parallel_step'
     _fused_keys = _hybrid_kernel.PARALLEL_OUTPUTS[:-2]
-
-    def _fused_outputs(self, out, r, v):
-        """The outputs of ``hybrid_kernel.parallel_step`` (its ``PARALLEL_OUTPUTS``)."""
-        hk = _hybrid_kernel
-        out.update(zip(self._fused_keys, r[hk.V_OUT:]))
-        for key in ('battery_clipped', 'soc_out_of_window', 'engine_on', 'engine_start',
-                    'motor_torque_clipped'):
-            out[key] = out[key] > 0.5
-        out['hybrid_mode'] = int(out['hybrid_mode'])
-        out['motor_source'] = out['engine_source'] = SOURCE_ESTIMATED
-        out['equivalence_factor'], out['soc_reference'] = r[-2], r[-1]
+    _fused_flags = _Hybrid._fused_flags + ('motor_torque_clipped',)
 
     @property
-    def _step_tables(self):
+    def _fused_tables(self):
         return (self._x_row,)
 
     def _inputs(self, iv, state, fused=False):
@@ -718,34 +720,30 @@ class SeriesHev(_Hybrid):
         self._pg_row = np.concatenate(([0.0], self.apu_max_power_w * self._x, [0.0]))
         self._pf_row = self.apu_fuel_power(self._pg_row)
         self._pf_row[0] = 0.0           # APU off
-        self._ool_pg, self._ool_pf = (np.ascontiguousarray(self.ool[key], dtype=float) for key
-                                      in ('generator_power_w', 'fuel_power_w'))
+        self._ool_pg, self._ool_pf, self._ool_w, self._ool_te = (
+            np.ascontiguousarray(self.ool[key], dtype=float) for key in (
+                'generator_power_w', 'fuel_power_w', 'engine_speed_radps', 'engine_torque_nm'))
 
     def apu_fuel_power(self, p_g):
         """Fuel power P_f(P_g) [W] on the OOL (linear interpolation of the table)."""
         return np.interp(p_g, self.ool['generator_power_w'], self.ool['fuel_power_w'])
 
     _step_kernel = 'series_step'
-
-    def _fused_outputs(self, out, r, v):
-        """The outputs of ``hybrid_kernel.series_step``: its P_f, P_g, EMS and settle values."""
-        hk, ek = _hybrid_kernel, _ems_kernel
-        out['fuel_power_w'], out['generator_power_w'] = r[hk.U_A], r[hk.U_B]
-        settled = r[hk.N_EMS:hk.N_EMS + hk.N_SETTLE]
-        settled[hk.T_CLIPPED] = settled[hk.T_CLIPPED] > 0.5
-        self._finish(out, settled, math.isfinite(r[ek.O_CAP]), int(r[ek.O_CHOICE]),
-                     r[ek.O_SOC_START], r[ek.O_SOC], r[ek.O_START] > 0.5, 1, ops(v))
-        out.update(equivalence_factor=r[ek.O_ZETA], soc_reference=r[ek.O_REF])
+    _fused_keys = _hybrid_kernel.SERIES_OUTPUTS[:-2]
 
     @property
     def _step_tables(self):
         return self._pg_row, self._pf_row, self._ool_pg, self._ool_pf
 
+    @property
+    def _fused_tables(self):
+        return self._step_tables + (self._ool_w, self._ool_te)
+
     def _inputs(self, iv, state, fused=False):
         """(candidate kernel inputs, per-interval outputs, gear after, F_w) of the intervals.
 
         Wheel force and the traction motor point with its regenerative limit (``fused``: as
-        for the parallel hybrid; the series step needs the same).
+        for the parallel hybrid).
         """
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)
@@ -757,12 +755,13 @@ class SeriesHev(_Hybrid):
         mo = self._regen_limited(mo, self.ratio, v)
         # the APU grid and its fuel are the configuration's; only the load-following point
         # (column k + 1) is the interval's (hybrid_kernel.series_rows)
-        sc = _kernel_inputs((mo['motor_power_w'], dt), xp, n)
+        sc = _kernel_inputs((mo['motor_power_w'], dt, f_w, mo['friction_brake_power_w']), xp, n)
         fixed.update({key: mo[key] for key in (
             'motor_torque_nm', 'motor_speed_radps', 'motor_power_w', 'friction_brake_power_w',
             'motor_torque_clipped', 'motor_speed_clipped', 'motor_power_deficit_w')})
         fixed['gear'] = 0 if xp is not np else np.zeros(n, dtype=np.int64)
-        fixed['_f_w'] = f_w
+        if not fused:
+            fixed['_f_w'] = f_w
         return sc, fixed, state.gear, f_w
 
     def candidate_grid(self, iv, state):
@@ -779,18 +778,23 @@ class SeriesHev(_Hybrid):
         return grid, cand, fixed, gear
 
     def _chosen(self, out, choice):
-        """APU operating point on the OOL and the split u = P_g / P_m (2.49)."""
-        on = choice > 0
-        p_g, p_m = out['generator_power_w'], out['motor_power_w']
-        xp = ops(p_g, p_m)
-        ool = self.ool if xp is np else self._ool_t
-        out['engine_speed_radps'] = xp.where(on, xp.interp(
-            p_g, ool['generator_power_w'], ool['engine_speed_radps']), 0.0)
-        out['engine_torque_nm'] = xp.where(on, xp.interp(
-            p_g, ool['generator_power_w'], ool['engine_torque_nm']), 0.0)
-        u = xp.where(p_m > 0, p_g / xp.where(p_m > 0, p_m, 1.0), 0.0)
-        out['split_u'] = u
-        out['hybrid_mode'] = classify_modes(out['speed_mps'], out.pop('_f_w'), u)
+        """APU operating point on the OOL and the split u = P_g / P_m (2.49).
+
+        :func:`energy_models.hybrid_kernel.series_chosen` (on floats, or per interval in a
+        loop), the function the fused step calls.
+        """
+        args = (choice > 0, out['speed_mps'], out.pop('_f_w'), out['generator_power_w'],
+                out['motor_power_w'])
+        if ops(out['speed_mps']) is np:
+            res = _hybrid_kernel.run_series_chosen(*args, self._ool_pg, self._ool_w,
+                                                   self._ool_te)
+        else:
+            ool = self._ool_t
+            res = _hybrid_kernel.series_chosen(*args, ool['generator_power_w'],
+                                               ool['engine_speed_radps'],
+                                               ool['engine_torque_nm'])
+        (out['engine_speed_radps'], out['engine_torque_nm'], out['split_u'],
+         out['hybrid_mode']) = res
 
 
 def optimal_operating_line(engine, generator, ratio=1.0, n_points=201, torque_fraction=1.0,

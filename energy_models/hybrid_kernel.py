@@ -53,7 +53,9 @@ MODE_STOP, MODE_EV, MODE_ENGINE, MODE_BOOST, MODE_RECHARGE, MODE_BRAKING = range
 (Q_PG, Q_PF, Q_PL, Q_PFG, Q_PB, Q_DS) = range(6)
 # per-interval inputs of series_rows
 (B_PM, B_DT) = range(2)
-N_SERIES = 2
+# ... and those only the fused step reads: F_w and the friction braking engine off
+(B_FW, B_FB) = range(2, 4)
+N_SERIES = 4
 
 
 @jit.jitable
@@ -117,6 +119,29 @@ def chosen_rows(on, traction, v, f_w, t_req, t_e, t_m, t_m_req, g_e, g_m, eff, r
                             t_m[k], t_m_req[k], g_e[k], g_m[k], eff, r_w, w_e[k], w_m_on[k],
                             w_m[k], ev_deficit[k], ev_clipped[k] > 0.5)
         out[0][k], out[1][k], out[2][k], out[3][k], out[4][k], out[5][k] = r
+
+
+@jit.jitable
+def series_chosen(on, v, f_w, p_g, p_m, ool_pg, ool_w, ool_t):
+    """Quantities of one series-hybrid interval that follow from the chosen candidate.
+
+    ``on``: APU on; ``p_g`` the chosen generator power, ``p_m`` the traction motor's electric
+    power [W]; ``ool_*``: the OOL table (P_g, engine speed, engine torque). Returns (engine
+    speed [rad/s], engine torque [N m] on the OOL (0 with the APU off), split u = P_g/P_m
+    (2.49) (0 without traction power), mode (:func:`hybrid_mode`)).
+    """
+    u = p_g / p_m if p_m > 0.0 else 0.0
+    mode = hybrid_mode(v, f_w, u)
+    if not on:
+        return 0.0, 0.0, u, mode
+    return interp(p_g, ool_pg, ool_w), interp(p_g, ool_pg, ool_t), u, mode
+
+
+def series_chosen_rows(on, v, f_w, p_g, p_m, ool_pg, ool_w, ool_t, out):
+    """:func:`series_chosen` on each interval of the batch into the (4 × n) block ``out``."""
+    for k in range(len(v)):
+        out[0][k], out[1][k], out[2][k], out[3][k] = series_chosen(
+            on[k] > 0.5, v[k], f_w[k], p_g[k], p_m[k], ool_pg, ool_w, ool_t)
 
 
 def mode_rows(v, f_w, u, out):
@@ -240,9 +265,7 @@ def series_rows(sc, cf, pg_row, pf_row, ool_pg, ool_pf, out):
 (T_PL, T_PB, T_I, T_V, T_V0, T_CLIPPED, T_DEFICIT, T_BRAKE, T_FUEL) = range(9)
 N_SETTLE = 9
 N_EMS = 7
-# the chosen candidate's quantities in the series step's result, after the settle outputs
-(U_A, U_B) = range(N_EMS + N_SETTLE, N_EMS + N_SETTLE + 2)
-# the outputs of the parallel step (res[V_OUT:], in the order of the step's outputs; flags
+# the outputs of the fused steps (res[V_OUT:], in the order of the step's outputs; flags
 # and the mode as floats)
 PARALLEL_OUTPUTS = (
     'motor_speed_radps', 'friction_brake_power_w', 'fuel_power_w', 'engine_torque_nm',
@@ -251,8 +274,14 @@ PARALLEL_OUTPUTS = (
     'soc_out_of_window', 'engine_on', 'engine_start', 'engine_speed_radps', 'split_u',
     'hybrid_mode', 'engine_power_deficit_w', 'motor_torque_clipped', 'equivalence_factor',
     'soc_reference')
-V_OUT = N_EMS + N_SETTLE + 2
-N_STEP = V_OUT + len(PARALLEL_OUTPUTS)
+SERIES_OUTPUTS = (
+    'friction_brake_power_w', 'fuel_power_w', 'generator_power_w', 'terminal_power_w',
+    'electric_power_w', 'current_a', 'voltage_v', 'ocv_v', 'battery_clipped',
+    'battery_deficit_w', 'soc_start', 'soc', 'soc_out_of_window', 'engine_on', 'engine_start',
+    'engine_speed_radps', 'engine_torque_nm', 'split_u', 'hybrid_mode', 'equivalence_factor',
+    'soc_reference')
+V_OUT = N_EMS + N_SETTLE
+N_STEP = V_OUT + max(len(PARALLEL_OUTPUTS), len(SERIES_OUTPUTS))
 
 
 @jit.jitable
@@ -302,6 +331,25 @@ def _choose(pfg, pb, pl, ds, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res
     return j
 
 
+@jit.jitable
+def _settled_outputs(res, par, on, fb, o, k):
+    """The EMS and battery outputs of a fused step into ``o[k:k + 12]``; returns the braking.
+
+    P_l, P_b, I_b, V_b, V_b0, clipped, battery deficit, SoC at the start and the end, SoC out
+    of the window, engine on, engine start (flags as 0/1); ``fb`` the friction braking
+    engine off, plus the charge the SoC window refuses (returned).
+    """
+    if math.isfinite(res[O_CAP]):
+        fb = fb + res[N_EMS + T_BRAKE]
+    for m in range(T_CLIPPED + 1):      # P_l, P_b, I_b, V_b, V_b0, clipped
+        o[k + m] = res[N_EMS + m]
+    soc = res[O_SOC]
+    o[k + 6], o[k + 7], o[k + 8] = res[N_EMS + T_DEFICIT], res[O_SOC_START], soc
+    o[k + 9] = 1.0 if (soc < par[P_SOC_MIN] - 1e-9 or soc > par[P_SOC_MAX] + 1e-9) else 0.0
+    o[k + 10], o[k + 11] = 1.0 if on else 0.0, res[O_START]
+    return fb
+
+
 def parallel_step(sc, cf, x_row, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res):
     """One interval of a parallel hybrid in one call: candidates, EMS, battery point, outputs.
 
@@ -323,34 +371,36 @@ def parallel_step(sc, cf, x_row, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st,
         on, s[A_COUPLED] > 0.5 or s[A_BLOCK] > 0.5, iv[I_V], s[A_FW], s[A_TREQ], t_e, t_m, t_mr,
         s[A_GE], s[A_GM], cf[C_ETA], cf[C_RW], s[A_WE], s[A_WMON], s[A_WM], s[A_EVDEF],
         s[A_EVCLIP] > 0.5)
-    fb = s[A_FB]
-    if math.isfinite(res[O_CAP]):   # the charge the SoC window refuses goes to the brakes
-        fb = fb + res[N_EMS + T_BRAKE]
-    soc = res[O_SOC]
     o = res[V_OUT:]
-    o[0], o[1], o[2], o[3], o[4] = w_m, fb, blk[R_PF, 0, j] + res[N_EMS + T_FUEL], t_e, t_m
+    o[1] = _settled_outputs(res, par, on, s[A_FB], o, 6)
+    o[0], o[2], o[3], o[4] = w_m, blk[R_PF, 0, j] + res[N_EMS + T_FUEL], t_e, t_m
     o[5] = blk[R_PM, 0, j]
-    for m in range(T_CLIPPED + 1):      # P_l, P_b, I_b, V_b, V_b0, clipped
-        o[6 + m] = res[N_EMS + m]
-    o[12], o[13], o[14] = res[N_EMS + T_DEFICIT], res[O_SOC_START], soc
-    o[15] = 1.0 if (soc < par[P_SOC_MIN] - 1e-9 or soc > par[P_SOC_MAX] + 1e-9) else 0.0
-    o[16], o[17], o[18], o[19] = 1.0 if on else 0.0, res[O_START], w_e, u
-    o[20], o[21], o[22] = mode, deficit, 1.0 if clipped else 0.0
+    o[18], o[19], o[20], o[21] = w_e, u, mode, deficit
+    o[22] = 1.0 if clipped else 0.0
     o[23], o[24] = res[O_ZETA], res[O_REF]
 
 
-def series_step(sc, cf, pg_row, pf_row, ool_pg, ool_pf, iv, par, flags, ocv_x, ocv_y, r_x, r_y,
-                bp, st, res):
+def series_step(sc, cf, pg_row, pf_row, ool_pg, ool_pf, ool_w, ool_t, iv, par, flags, ocv_x,
+                ocv_y, r_x, r_y, bp, st, res):
     """One interval of a series hybrid in one call (as :func:`parallel_step`).
 
-    The chosen candidate's P_f and P_g go to ``res[U_A]``, ``res[U_B]``.
+    ``ool_w``, ``ool_t``: the OOL's engine speed and torque over ``ool_pg``; then
+    :func:`series_chosen`: the outputs :data:`SERIES_OUTPUTS` into ``res[V_OUT:]``.
     """
     nc = len(pg_row)
     blk = np.empty((6, 1, nc))
     series_rows(sc, cf, pg_row, pf_row, ool_pg, ool_pf, blk)
     j = _choose(blk[Q_PFG, 0], blk[Q_PB, 0], blk[Q_PL, 0], blk[Q_DS, 0], iv, par, flags,
                 ocv_x, ocv_y, r_x, r_y, bp, st, res)
-    res[U_A], res[U_B] = blk[Q_PF, 0, j], blk[Q_PG, 0, j]
+    s = sc[0]
+    p_g = blk[Q_PG, 0, j]
+    on = j > 0
+    w_e, t_e, u, mode = series_chosen(on, iv[I_V], s[B_FW], p_g, s[B_PM], ool_pg, ool_w, ool_t)
+    o = res[V_OUT:]
+    o[0] = _settled_outputs(res, par, on, s[B_FB], o, 3)
+    o[1], o[2] = blk[Q_PF, 0, j] + res[N_EMS + T_FUEL], p_g
+    o[15], o[16], o[17], o[18] = w_e, t_e, u, mode
+    o[19], o[20] = res[O_ZETA], res[O_REF]
 
 
 jit.jitable(parallel_rows)      # callable from the fused steps' compiled code
@@ -358,8 +408,8 @@ jit.jitable(series_rows)
 
 
 _COMPILED = {}
-KERNELS = ('parallel_rows', 'series_rows', 'settle_rows', 'chosen_rows', 'mode_rows',
-           'parallel_step', 'series_step')
+KERNELS = ('parallel_rows', 'series_rows', 'settle_rows', 'chosen_rows', 'series_chosen_rows',
+           'mode_rows', 'parallel_step', 'series_step')
 
 
 def _compiled(name):
@@ -388,13 +438,16 @@ def _warm(name, fn):
         fn(one, one, one, one, 0.0, one, *bat, np.zeros((N_SETTLE, 1)))
     elif name == 'chosen_rows':
         fn(*(one,) * 10, 1.0, 1.0, *(one,) * 5, np.zeros((6, 1)))
+    elif name == 'series_chosen_rows':
+        fn(one, one, one, one, one, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((4, 1)))
     elif name == 'mode_rows':
         fn(one, one, one, np.zeros(1))
     elif name == 'parallel_step':
         fn(np.ones((1, N_PARALLEL)), cf, x, *ems, *bat[1:], bat[0], st, np.zeros(N_STEP))
     else:
-        fn(np.ones((1, N_SERIES)), cf, x, x, np.zeros(2), np.zeros(2), *ems, *bat[1:], bat[0],
-           st, np.zeros(N_STEP))
+        ool = (np.zeros(2),) * 4
+        fn(np.ones((1, N_SERIES)), cf, x, x, *ool, *ems, *bat[1:], bat[0], st,
+           np.zeros(N_STEP))
 
 
 def warm_up():
@@ -501,3 +554,22 @@ def run_modes(v, f_w, u):
         mode_rows(v.tolist(), f_w.tolist(), u.tolist(), rows)
         out[:] = rows
     return out.astype(np.int8)
+
+
+def run_series_chosen(on, v, f_w, p_g, p_m, ool_pg, ool_w, ool_t):
+    """:func:`series_chosen_rows` over the batch (compiled, or the Python loop on lists).
+
+    Returns the engine speed and torque, the split and the modes (int8) as arrays.
+    """
+    per = [np.ascontiguousarray(x, dtype=float) for x in (on, v, f_w, p_g, p_m)]
+    ool = [np.ascontiguousarray(x, dtype=float) for x in (ool_pg, ool_w, ool_t)]
+    n = len(per[1])
+    out = np.empty((4, n))
+    fn = _compiled('series_chosen_rows')
+    if fn is not None:
+        fn(*per, *ool, out)
+    else:
+        rows = [[0.0] * n for _ in range(4)]
+        series_chosen_rows(*(a.tolist() for a in per), *(a.tolist() for a in ool), rows)
+        out[...] = rows
+    return out[0], out[1], out[2], out[3].astype(np.int8)

@@ -154,8 +154,7 @@ def test_step_without_numba_equals_compiled(config, name, soc, monkeypatch):
     runs = []
     for python in (False, True):
         if python:
-            monkeypatch.setattr(hk, '_COMPILED', dict.fromkeys((
-                'parallel_rows', 'series_rows', 'settle_rows', 'parallel_step', 'series_step')))
+            monkeypatch.setattr(hk, '_COMPILED', dict.fromkeys(hk.KERNELS))
             monkeypatch.setattr(ems_kernel, 'kernel', lambda use_numba=None: (
                 ems_kernel.ems_loop, False))
         est = OnlineEstimator(powertrain(config, *extra))
@@ -163,6 +162,8 @@ def test_step_without_numba_equals_compiled(config, name, soc, monkeypatch):
     assert len(fused) == 199         # every step of the compiled run took the fused call
     for a, b in zip(*runs):
         assert a == b
+        # the same outputs in the same order, of the same types (bool flags, int codes)
+        assert [(k, type(x)) for k, x in a.items()] == [(k, type(x)) for k, x in b.items()]
     assert any(row['engine_on'] for row in runs[0]) and not all(
         row['engine_on'] for row in runs[0])
 
@@ -298,3 +299,73 @@ def test_batch_settle_equals_the_step_settle():
     assert (out[hk.T_BRAKE][~refused] == 0).all()
     np.testing.assert_array_equal(out[hk.T_FUEL], np.where(burn > 0.5, 1e4 / dt, 0.0))
     assert (out[hk.T_CLIPPED][capped] == 1.0).all()
+
+
+def _chosen_inputs(rng, n):
+    """Random chosen candidates over every branch of parallel_chosen (flags as booleans)."""
+    on = rng.random(n) < 0.6
+    v = np.where(rng.random(n) < 0.15, 0.0, rng.uniform(0.1, 35.0, n))
+    f_w = rng.normal(500.0, 2500.0, n)
+    traction = (v > 0) & (f_w >= 0)
+    t_req = np.where(rng.random(n) < 0.1, 0.0, rng.normal(80.0, 60.0, n))
+    pick = rng.random(n)
+    # split exactly 0, exactly 1, boost, recharge
+    t_e = np.where(pick < 0.2, 0.0, np.where(pick < 0.4, t_req, t_req * rng.uniform(0, 2, n)))
+    t_m_req = rng.normal(0.0, 150.0, n)
+    t_m = np.where(rng.random(n) < 0.3, np.clip(t_m_req, -60.0, 60.0), t_m_req)
+    return dict(on=on, traction=traction, v=v, f_w=f_w, t_req=t_req, t_e=t_e, t_m=t_m,
+                t_m_req=t_m_req, g_e=rng.uniform(3.0, 15.0, n), g_m=rng.uniform(3.0, 15.0, n),
+                eff=0.93, r_w=0.31, w_e=rng.uniform(80.0, 600.0, n),
+                w_m_on=rng.uniform(0.0, 900.0, n), w_m=rng.uniform(0.0, 900.0, n),
+                ev_deficit=rng.uniform(0.0, 5e3, n), ev_clipped=rng.random(n) < 0.3)
+
+
+@pytest.mark.parametrize('use_numba', [True, False])
+def test_batch_chosen_equals_the_step_function(use_numba, monkeypatch):
+    """The batch loop over parallel_chosen = the function on floats, and the hand formulas.
+
+    Engine on: ω_e, ω_m on, u = T_e/T_req in traction (0 elsewhere), deficit
+    max(F_w − (T_e γ_e + T_m γ_m) η_t/r_w, 0) v in traction, clipped where |T_m − T_m,req| >
+    1e-9 (1 + |T_m,req|); engine off: ω_e = 0 and the engine-off motor speed, deficit and
+    clipping.
+    """
+    if use_numba and not hk.warm_up():
+        pytest.skip('Numba not available')
+    if not use_numba:
+        monkeypatch.setattr(hk, '_COMPILED', dict.fromkeys(hk.KERNELS))
+    n = 400
+    x = _chosen_inputs(np.random.default_rng(11), n)
+    got = hk.run_chosen(**x)
+    assert got[3].dtype == np.int8 and got[5].dtype == bool
+    for k in range(n):
+        args = {key: (a if np.ndim(a) == 0 else a[k].item()) for key, a in x.items()}
+        ref = hk.parallel_chosen(**args)
+        assert [g[k].item() for g in got] == list(ref)
+    on, trac = x['on'], x['traction']
+    np.testing.assert_array_equal(got[0], np.where(on, x['w_e'], 0.0))
+    np.testing.assert_array_equal(got[1], np.where(on, x['w_m_on'], x['w_m']))
+    use = trac & (x['t_req'] != 0)
+    np.testing.assert_allclose(got[2][use], (x['t_e'] / np.where(use, x['t_req'], 1.0))[use],
+                               rtol=1e-15)
+    assert (got[2][~use] == 0).all()
+    f_d = (x['t_e'] * x['g_e'] + x['t_m'] * x['g_m']) * 0.93 / 0.31
+    deficit = np.where(trac, np.maximum(x['f_w'] - f_d, 0.0) * x['v'], 0.0)
+    np.testing.assert_allclose(got[4], np.where(on, deficit, x['ev_deficit']), rtol=1e-12)
+    clip = np.abs(x['t_m'] - x['t_m_req']) > 1e-9 * (1 + np.abs(x['t_m_req']))
+    np.testing.assert_array_equal(got[5], np.where(on, clip, x['ev_clipped']))
+    assert on.any() and (~on).any() and (got[4][on & trac] > 0).any() and got[5][on].any()
+
+
+def test_modes_by_their_rules():
+    """classify_modes on arrays (the compiled loop) = hybrid_mode on floats = the rules."""
+    from energy_models import hybrid as H
+    v = np.array([0.0, 0.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0])
+    f = np.array([100.0, -5.0, -1.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 0.0, 10.0])
+    u = np.array([0.5, 0.5, 0.5, 0.0, 1e-12, 1.0, 1.0 + 5e-10, 0.4, 1.3, -0.2, 2.0, np.nan])
+    want = [H.MODE_STOP, H.MODE_STOP, H.MODE_BRAKING, H.MODE_EV, H.MODE_EV, H.MODE_ENGINE,
+            H.MODE_ENGINE, H.MODE_BOOST, H.MODE_RECHARGE, H.MODE_EV, H.MODE_RECHARGE,
+            H.MODE_RECHARGE]
+    got = H.classify_modes(v, f, u)
+    assert got.dtype == np.int8 and got.tolist() == want
+    assert [H.classify_modes(a, b, c) for a, b, c in zip(v.tolist(), f.tolist(),
+                                                         u.tolist())] == want
