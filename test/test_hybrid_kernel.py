@@ -369,3 +369,27 @@ def test_modes_by_their_rules():
     assert got.dtype == np.int8 and got.tolist() == want
     assert [H.classify_modes(a, b, c) for a, b, c in zip(v.tolist(), f.tolist(),
                                                          u.tolist())] == want
+
+
+@pytest.mark.parametrize('config', ['hev_parallel', 'hev_series'])
+def test_interleaved_estimators_equal_each_alone(config):
+    """Two estimators stepped in turn in one thread = each estimator alone.
+
+    The fused step's buffers are shared per thread; its state vector is reused only for the
+    state it returned last.
+    """
+    t, v, s = cycle('us06')
+    pts = (powertrain(config), powertrain(config, 'battery.soc_init=0.35'))
+
+    def alone(pt):
+        est = OnlineEstimator(pt)
+        return [est.step(t[k], v[k], s[k]).outputs for k in range(150)]
+
+    want = [alone(pt) for pt in pts]
+    ests = [OnlineEstimator(pts[0]), OnlineEstimator(pts[1]), OnlineEstimator(pts[0])]
+    got = [[], [], []]
+    for k in range(150):
+        for est, rows in zip(ests, got):
+            rows.append(est.step(t[k], v[k], s[k]).outputs)
+    assert got[0] == want[0] and got[1] == want[1] and got[2] == want[0]
+    assert want[0][-1]['soc'] != want[1][-1]['soc']
