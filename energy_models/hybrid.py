@@ -115,12 +115,12 @@ class HybridState(PowertrainState):
 
     def with_vector(self, st, gear):
         """A new state from the EMS loop's final state vector ``st`` and the gear."""
-        return self.evolve(gear=self.gear if gear is None else int(gear), soc=st[0],
-                           engine_on=st[6] > 0.5,
-                           equivalence_factor=st[1], zeta_base=st[2], zeta_base_prev=st[3],
-                           zeta_integral=st[4], zeta_since_update_s=st[5],
-                           engine_on_time_s=st[7], engine_off_time_s=st[8],
-                           engine_starts=int(st[9]), distance_m=st[10])
+        new = self.evolve(zip(_VECTOR_FIELDS, st))
+        d = new.__dict__
+        d['engine_on'], d['engine_starts'] = st[6] > 0.5, int(st[9])
+        if gear is not None:
+            d['gear'] = int(gear)
+        return new
 
     def with_loop(self, ls, gear=None):
         """A new state with the EMS loop state ``ls`` (and the gear) applied."""
@@ -131,6 +131,12 @@ class HybridState(PowertrainState):
                            zeta_since_update_s=z.since_update_s, engine_on_time_s=ls.on_time_s,
                            engine_off_time_s=ls.off_time_s, engine_starts=ls.starts,
                            distance_m=ls.distance_m)
+
+
+# the fields of the EMS loop's state vector (ems_kernel.S_*), in its order
+_VECTOR_FIELDS = ('soc', 'equivalence_factor', 'zeta_base', 'zeta_base_prev', 'zeta_integral',
+                  'zeta_since_update_s', 'engine_on', 'engine_on_time_s', 'engine_off_time_s',
+                  'engine_starts', 'distance_m')
 
 
 def motor_torque_for_power(motor, power_w, omega_radps):
@@ -183,6 +189,19 @@ def _kernel_rows(name, sc, cf, tables, n_rows, xp):
 
 
 _STEP = threading.local()      # the fused step's preallocated vectors, per thread
+_FLAGS = ('battery_clipped', 'soc_out_of_window', 'engine_on', 'engine_start',
+          'motor_torque_clipped')
+
+
+def _layout(outputs):
+    """(names, indices of the flags, index of the mode) of a fused step's outputs.
+
+    ``outputs``: ``hybrid_kernel.PARALLEL_OUTPUTS`` or ``SERIES_OUTPUTS``, whose last two (ζ
+    and the SoC reference) follow the measured-source codes in the step's outputs.
+    """
+    keys = outputs[:-2]
+    return keys, tuple(i for i, key in enumerate(keys) if key in _FLAGS), keys.index(
+        'hybrid_mode')
 
 
 def _bound(x, default):
@@ -384,17 +403,18 @@ class _Hybrid(Powertrain):
                                   (par, flags, *bat[1:], bat[0]))
         return fc
 
-    _fused_keys = ()        # the fused step's outputs (hybrid_kernel.*_OUTPUTS) but ζ, ref
-    _fused_flags = ('battery_clipped', 'soc_out_of_window', 'engine_on', 'engine_start')
+    _fused_layout = None    # _layout(): the fused step's outputs but ζ and the reference
 
     def _fused_outputs(self, out, r):
         """The outputs of the fused step's result ``r`` (a list) added to ``out`` in order."""
+        keys, flags, mode = self._fused_layout
         k = _hybrid_kernel.V_OUT
-        n = len(self._fused_keys)
-        out.update(zip(self._fused_keys, r[k:k + n]))
-        for key in self._fused_flags:
-            out[key] = out[key] > 0.5
-        out['hybrid_mode'] = int(out['hybrid_mode'])
+        n = len(keys)
+        vals = r[k:k + n]
+        for i in flags:                 # flags as bools, the mode as an int
+            vals[i] = vals[i] > 0.5
+        vals[mode] = int(vals[mode])
+        out.update(zip(keys, vals))
         out['motor_source'] = out['engine_source'] = SOURCE_ESTIMATED
         out['equivalence_factor'], out['soc_reference'] = r[k + n], r[k + n + 1]
 
@@ -586,8 +606,7 @@ class ParallelHev(_Hybrid):
         self.through_gearbox = cfg['hybrid.motor_through_gearbox']
 
     _step_kernel = 'parallel_step'
-    _fused_keys = _hybrid_kernel.PARALLEL_OUTPUTS[:-2]
-    _fused_flags = _Hybrid._fused_flags + ('motor_torque_clipped',)
+    _fused_layout = _layout(_hybrid_kernel.PARALLEL_OUTPUTS)
 
     @property
     def _fused_tables(self):
@@ -729,7 +748,7 @@ class SeriesHev(_Hybrid):
         return np.interp(p_g, self.ool['generator_power_w'], self.ool['fuel_power_w'])
 
     _step_kernel = 'series_step'
-    _fused_keys = _hybrid_kernel.SERIES_OUTPUTS[:-2]
+    _fused_layout = _layout(_hybrid_kernel.SERIES_OUTPUTS)
 
     @property
     def _step_tables(self):
