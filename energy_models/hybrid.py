@@ -364,21 +364,16 @@ class _Hybrid(Powertrain):
 
     def _run_fused(self, step, iv, state):
         """:meth:`run` on one interval by ``hybrid_kernel.parallel_step``/``series_step``."""
-        sc, out, last_gear, f_w = self._inputs(iv, state, True)
-        v = iv.speed_mps
-        fc = self._fused_constants()
-        params, use_trac, use_offs, head, tail = fc
+        params, switches, head, tail = self._fused_constants()
+        sc, out, last_gear, _ = self._inputs(iv, state, switches)
         b = _STEP.__dict__.get('buffers')
         if b is None:
-            ek = _ems_kernel
-            b = _STEP.buffers = (np.zeros(ek.I_MEAS_ON + 1), np.zeros(ek.S_DIST + 1),
+            b = _STEP.buffers = (np.zeros(_ems_kernel.S_DIST + 1),
                                  np.zeros(_hybrid_kernel.N_STEP))
-        ivec, st, res = b
-        ivec[:] = (iv.dt_s, v, self._forced_on(v, f_w), use_trac and v > 0 and f_w > 0,
-                   self._kinetic_offset(iv) if use_offs else 0.0, 0.0, 0.0)
+        st, res = b
         if state is not _STEP.__dict__.get('last'):   # else st holds it (the last result)
             st[:] = state.loop_vector(params)
-        _hybrid_kernel.fast(step)(sc, *head, ivec, *tail, st, res)
+        _hybrid_kernel.fast(step)(sc, *head, *tail, st, res)
         self._fused_outputs(out, res.tolist())
         new = _STEP.last = state.with_vector(st.tolist(), last_gear)
         return out, new
@@ -386,9 +381,9 @@ class _Hybrid(Powertrain):
     def _fused_constants(self):
         """What the fused step passes unchanged from one interval to the next (per config).
 
-        (EMS parameters, traction-stop and kinetic-offset switches, the arguments before the
-        interval vector, those after it up to the state): rebuilt when ``with_ems`` changed
-        the EMS parameters.
+        (EMS parameters, the traction-stop and kinetic-offset switches, the kernel's arguments
+        after the interval's inputs up to the EMS parameters, those from there up to the
+        state): rebuilt when ``with_ems`` changed the EMS parameters.
         """
         fc = self.__dict__.get('_fc_step')
         params = self.ems
@@ -398,12 +393,26 @@ class _Hybrid(Powertrain):
             par, flags, _ = _ems._loop_constants(params, self.battery, self.soc_window,
                                                  use_trac, use_offs, False)
             bat = self.battery.kernel_args()
-            fc = self._fc_step = (params, use_trac, use_offs,
+            fc = self._fc_step = (params, (use_trac, use_offs),
                                   (self._kernel_config(), *self._fused_tables),
                                   (par, flags, *bat[1:], bat[0]))
         return fc
 
     _fused_layout = None    # _layout(): the fused step's outputs but ζ and the reference
+
+    def _ems_inputs(self, iv, f_w, switches):
+        """The EMS's inputs of the fused step's interval (``hybrid_kernel.A_EMS``/``B_EMS``).
+
+        v, forced on, traction (for the stop hysteresis), kinetic SoC offset; ``switches``:
+        whether the latter two are used; None: the batch, whose EMS takes them elsewhere
+        (zeros).
+        """
+        if switches is None:
+            return 0.0, 0.0, 0.0, 0.0
+        v = iv.speed_mps
+        use_trac, use_offs = switches
+        return (v, self._forced_on(v, f_w), use_trac and v > 0 and f_w > 0,
+                self._kinetic_offset(iv) if use_offs else 0.0)
 
     def _fused_outputs(self, out, r):
         """The outputs of the fused step's result ``r`` (a list) added to ``out`` in order."""
@@ -612,13 +621,14 @@ class ParallelHev(_Hybrid):
     def _fused_tables(self):
         return (self._x_row,)
 
-    def _inputs(self, iv, state, fused=False):
+    def _inputs(self, iv, state, fused=None):
         """(candidate kernel inputs, per-interval outputs, gear after, F_w) of the intervals.
 
         Wheel force, gear, the engine-off motor point with its regenerative limit, the
         engine's speed and torque limits: arrays (batch) or floats (one interval).
-        ``fused``: for the fused step, whose kernel finishes the outputs from the inputs
-        (the per-interval outputs without the quantities only :meth:`_chosen` reads).
+        ``fused``: for the fused step (the switches of :meth:`_ems_inputs`), whose kernel
+        also takes the EMS's inputs and finishes the outputs (the per-interval outputs
+        without the quantities only :meth:`_chosen` reads).
         """
         f_w, fixed = _common(iv, self.road)
         xp = ops(f_w)
@@ -656,11 +666,12 @@ class ParallelHev(_Hybrid):
             t_max, t_req, ratio_em, mo['motor_torque_nm'], mo['motor_power_w'], plain, w_m_on,
             self.motor.max_torque(w_m_on), ev_ok, traction & xp.logical_not(coupled), coupled,
             w_e, t_full, dt, f_w, gamma_e, gamma_m, w_m, mo['motor_power_deficit_w'],
-            mo['motor_torque_clipped'], mo['friction_brake_power_w']), xp, len(iv))
+            mo['motor_torque_clipped'], mo['friction_brake_power_w'])
+            + self._ems_inputs(iv, f_w, fused), xp, len(iv))
         fixed.update(gear=gears, motor_speed_radps=w_m,
                      motor_speed_clipped=mo['motor_speed_clipped'],
                      friction_brake_power_w=mo['friction_brake_power_w'])
-        if not fused:
+        if fused is None:
             fixed.update(_w_m_on=w_m_on, _w_e=w_e, _t_req=t_req, _gamma_e=gamma_e,
                          _gamma_m=gamma_m, _traction=traction,
                          _ev_clipped=mo['motor_torque_clipped'],
@@ -758,7 +769,7 @@ class SeriesHev(_Hybrid):
     def _fused_tables(self):
         return self._step_tables + (self._ool_w, self._ool_te)
 
-    def _inputs(self, iv, state, fused=False):
+    def _inputs(self, iv, state, fused=None):
         """(candidate kernel inputs, per-interval outputs, gear after, F_w) of the intervals.
 
         Wheel force and the traction motor point with its regenerative limit (``fused``: as
@@ -774,12 +785,13 @@ class SeriesHev(_Hybrid):
         mo = self._regen_limited(mo, self.ratio, v)
         # the APU grid and its fuel are the configuration's; only the load-following point
         # (column k + 1) is the interval's (hybrid_kernel.series_rows)
-        sc = _kernel_inputs((mo['motor_power_w'], dt, f_w, mo['friction_brake_power_w']), xp, n)
+        sc = _kernel_inputs((mo['motor_power_w'], dt, f_w, mo['friction_brake_power_w'])
+                            + self._ems_inputs(iv, f_w, fused), xp, n)
         fixed.update({key: mo[key] for key in (
             'motor_torque_nm', 'motor_speed_radps', 'motor_power_w', 'friction_brake_power_w',
             'motor_torque_clipped', 'motor_speed_clipped', 'motor_power_deficit_w')})
         fixed['gear'] = 0 if xp is not np else np.zeros(n, dtype=np.int64)
-        if not fused:
+        if fused is None:
             fixed['_f_w'] = f_w
         return sc, fixed, state.gear, f_w
 

@@ -30,8 +30,9 @@ import numpy as np
 from . import jit
 from .engine import high_load_fuel_power, willans_fuel_power
 from .battery_kernel import chemical_power as battery_chemical_power, interp, operating_point
-from .ems_kernel import (ems_one, I_DT, I_V, O_CAP, O_CHOICE, O_REF, O_SOC, O_SOC_START, O_START,
-                         O_ZETA, P_SOC_MAX, P_SOC_MIN, P_START_J)
+from .ems_kernel import (ems_one, I_DT, I_FORCED, I_MEAS_ON, I_OFFS, I_TRAC, I_V, O_CAP,
+                         O_CHOICE, O_REF, O_SOC, O_SOC_START, O_START, O_ZETA, P_SOC_MAX,
+                         P_SOC_MIN, P_START_J)
 from .motor import quadratic_power
 
 # per-interval inputs of parallel_rows (columns of sc)
@@ -39,7 +40,9 @@ from .motor import quadratic_power
  A_WE, A_TFULL, A_DT) = range(14)
 # ... and those only the fused step reads (the chosen candidate's quantities, outputs passed on)
 (A_FW, A_GE, A_GM, A_WM, A_EVDEF, A_EVCLIP, A_FB) = range(14, 21)
-N_PARALLEL = 21
+# ... and the EMS's inputs of the interval (ems_kernel.I_V, I_FORCED, I_TRAC, I_OFFS)
+A_EMS = 21
+N_PARALLEL = 25
 # configuration vector of both kernels
 (C_AUX, C_PLMIN, C_PLMAX, C_EAUX, C_IDLE, C_HLFRAC, C_HLFAC, C_KM0, C_KM1, C_KM2, C_KM3,
  C_KM4, C_KM5, C_KM6, C_KE0, C_KE1, C_KE2, C_KE3, C_KE4, C_V0, C_R, C_PMAX, C_MODEL, C_EFF,
@@ -55,7 +58,8 @@ MODE_STOP, MODE_EV, MODE_ENGINE, MODE_BOOST, MODE_RECHARGE, MODE_BRAKING = range
 (B_PM, B_DT) = range(2)
 # ... and those only the fused step reads: F_w and the friction braking engine off
 (B_FW, B_FB) = range(2, 4)
-N_SERIES = 4
+B_EMS = 4                      # as A_EMS
+N_SERIES = 8
 
 
 @jit.jitable
@@ -350,11 +354,25 @@ def _settled_outputs(res, par, on, fb, o, k):
     return fb
 
 
-def parallel_step(sc, cf, x_row, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res):
+@jit.jitable
+def _ems_inputs(s, k_dt, k_ems):
+    """The EMS's interval vector (``ems_kernel.I_*``) from a row of kernel inputs ``s``.
+
+    ``k_dt``: the column of Δt; ``k_ems``: the first of v, forced on, traction (stop
+    hysteresis) and kinetic SoC offset; nothing measured.
+    """
+    iv = np.zeros(I_MEAS_ON + 1)
+    iv[I_DT], iv[I_V], iv[I_FORCED] = s[k_dt], s[k_ems], s[k_ems + 1]
+    iv[I_TRAC], iv[I_OFFS] = s[k_ems + 2], s[k_ems + 3]
+    return iv
+
+
+def parallel_step(sc, cf, x_row, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st, res):
     """One interval of a parallel hybrid in one call: candidates, EMS, battery point, outputs.
 
-    :func:`parallel_rows` on the one row ``sc``, the EMS of :func:`_choose` (``iv``, ``par``,
-    ``flags``, ``st`` as for ``ems_kernel.ems_one``; ``bp`` and the four tables: the battery's
+    :func:`parallel_rows` on the one row ``sc``, the EMS of :func:`_choose` (its interval
+    vector from ``sc``: :func:`_ems_inputs`; ``par``, ``flags``, ``st`` as for
+    ``ems_kernel.ems_one``; ``bp`` and the four tables: the battery's
     :meth:`~energy_models.battery.Battery.kernel_args`), then :func:`parallel_chosen`: the
     interval's outputs :data:`PARALLEL_OUTPUTS` into ``res[V_OUT:]`` (flags and the mode as
     floats), in the order of the outputs of the step.
@@ -362,9 +380,10 @@ def parallel_step(sc, cf, x_row, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st,
     nc = len(x_row)
     blk = np.empty((9, 1, nc))
     parallel_rows(sc, cf, x_row, blk)
+    s = sc[0]
+    iv = _ems_inputs(s, A_DT, A_EMS)
     j = _choose(blk[R_PFG, 0], blk[R_PB, 0], blk[R_PL, 0], blk[R_DS, 0], iv, par, flags,
                 ocv_x, ocv_y, r_x, r_y, bp, st, res)
-    s = sc[0]
     t_e, t_m, t_mr = blk[R_TE, 0, j], blk[R_TM, 0, j], blk[R_TMREQ, 0, j]
     on = j > 0
     w_e, w_m, u, mode, deficit, clipped = parallel_chosen(
@@ -380,8 +399,8 @@ def parallel_step(sc, cf, x_row, iv, par, flags, ocv_x, ocv_y, r_x, r_y, bp, st,
     o[23], o[24] = res[O_ZETA], res[O_REF]
 
 
-def series_step(sc, cf, pg_row, pf_row, ool_pg, ool_pf, ool_w, ool_t, iv, par, flags, ocv_x,
-                ocv_y, r_x, r_y, bp, st, res):
+def series_step(sc, cf, pg_row, pf_row, ool_pg, ool_pf, ool_w, ool_t, par, flags, ocv_x, ocv_y,
+                r_x, r_y, bp, st, res):
     """One interval of a series hybrid in one call (as :func:`parallel_step`).
 
     ``ool_w``, ``ool_t``: the OOL's engine speed and torque over ``ool_pg``; then
@@ -390,9 +409,10 @@ def series_step(sc, cf, pg_row, pf_row, ool_pg, ool_pf, ool_w, ool_t, iv, par, f
     nc = len(pg_row)
     blk = np.empty((6, 1, nc))
     series_rows(sc, cf, pg_row, pf_row, ool_pg, ool_pf, blk)
+    s = sc[0]
+    iv = _ems_inputs(s, B_DT, B_EMS)
     j = _choose(blk[Q_PFG, 0], blk[Q_PB, 0], blk[Q_PL, 0], blk[Q_DS, 0], iv, par, flags,
                 ocv_x, ocv_y, r_x, r_y, bp, st, res)
-    s = sc[0]
     p_g = blk[Q_PG, 0, j]
     on = j > 0
     w_e, t_e, u, mode = series_chosen(on, iv[I_V], s[B_FW], p_g, s[B_PM], ool_pg, ool_w, ool_t)
@@ -428,7 +448,7 @@ def _warm(name, fn):
     bat = (np.zeros(8), one, one, one, one)     # battery kernel_args: lossless-free zeros
     par = np.ones(21)
     par[0] = 0.0                                # SoC window 0..1
-    ems = (np.ones(7), par, np.zeros(8, dtype=np.int64))
+    ems = (par, np.zeros(8, dtype=np.int64))
     st = np.array([0.5, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1e9, 0.0, 0.0])
     if name == 'parallel_rows':
         fn(np.ones((1, N_PARALLEL)), cf, x, np.zeros((9, 1, 3)))
