@@ -27,6 +27,8 @@ MIN_ROWS = 32
 #: Layouts per line length found by comparing with a first row, before layout keys.
 TEMPLATES = 4
 _TOKEN = re.compile(rb'\S+')
+#: Rows over which a per-column operand is tiled in :func:`_template_rows`.
+TILE_ROWS = 64
 
 
 def row_any(mask):
@@ -236,7 +238,19 @@ def _template_rows(mat):
     # (offset its byte, limit 0) another byte; elsewhere (offset '0', limit 207) a byte < '0'
     offset = np.where(tsep, t, np.uint8(48)).astype(np.uint8)
     limit = np.where(tsep, 0, 207).astype(np.uint8)
-    return ~row_any((mat - offset) > limit)
+    mat = np.ascontiguousarray(mat)
+    n, w = mat.shape
+    bad = np.empty((n, w), dtype=bool)
+    # the per-column operands tiled over TILE_ROWS rows, so that numpy's inner loop runs over
+    # that many rows at once (broadcast over one short row, it runs once per row)
+    full = n - n % TILE_ROWS
+    if full:
+        k = TILE_ROWS * w
+        diff = np.subtract(mat[:full].reshape(-1, k), np.tile(offset, TILE_ROWS))
+        np.greater(diff, np.tile(limit, TILE_ROWS), out=bad[:full].reshape(-1, k))
+    if full < n:
+        np.greater(mat[full:] - offset, limit, out=bad[full:])
+    return ~row_any(bad)
 
 
 def groups(lines, min_rows=MIN_ROWS):

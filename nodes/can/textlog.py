@@ -124,6 +124,37 @@ def reader_threads():
 
 #: Reader threads (None: one per CPU this process may use, see :func:`reader_threads`).
 READER_THREADS = None
+#: Arrays up to this size come from the heap, which keeps up to :data:`HEAP_KEEP` bytes of
+#: freed memory for reuse (glibc ``mallopt``, set once by :func:`retain_freed_memory`).
+HEAP_ARRAY, HEAP_KEEP = 16 << 20, 64 << 20
+_RETAINED = []
+
+
+def retain_freed_memory():
+    """Let the C heap keep freed memory for the next block's arrays (glibc; once per process).
+
+    A block's parse allocates and frees a few tens of megabytes of temporary arrays; by
+    default glibc serves arrays over 128 kB to 32 MB by fresh ``mmap`` pages or trims them
+    back to the system, so every block pays a page fault per 4 kB page it touches (about
+    8 000 faults per 120 000 TRC lines). With arrays of up to :data:`HEAP_ARRAY` bytes
+    taken from the heap and up to :data:`HEAP_KEEP` bytes of free heap kept, the same memory
+    serves block after block. Nothing happens where ``mallopt`` is missing (not glibc).
+    Returns whether the settings were applied.
+    """
+    if _RETAINED:
+        return _RETAINED[0]
+    applied = False
+    try:
+        import ctypes                       # already imported by numpy
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        applied = bool(mallopt(m_mmap_threshold, HEAP_ARRAY)) \
+            and bool(mallopt(m_trim_threshold, HEAP_KEEP))
+    except (AttributeError, OSError, ImportError):
+        applied = False
+    _RETAINED.append(applied)
+    return applied
 
 
 def parsed_blocks(data, parse, threads=None, block_bytes=None):
@@ -138,6 +169,7 @@ def parsed_blocks(data, parse, threads=None, block_bytes=None):
     is raised here, at its block.
     """
     from nodes.can.textscan import Lines
+    retain_freed_memory()
     ranges = spans(data, block_bytes)
     view = memoryview(data)
     threads = reader_threads() if threads is None else threads

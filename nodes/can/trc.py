@@ -143,10 +143,18 @@ def _group(g, state):
     nbytes = np.where(has, ntok, 0)
     width = max(8, ntok)
     out = np.zeros((len(m), width), dtype=np.uint8)
-    out[:, :ntok] = np.where(has[:, None], data, 0)
+    if ntok == 8 == width:                      # one 64-bit word per row
+        words = np.ascontiguousarray(data).view(np.uint64)[:, 0]
+        out.view(np.uint64)[:, 0] = np.where(has, words, 0)
+    else:
+        out[:, :ntok] = np.where(has[:, None], data, 0)
+    start = state.start_time
+    if ok.all():                                # the usual case: no row gathers
+        return fast_rows(g.rows, stamp / 1000 + start, ident, np.full(len(m), bi - ai > 4),
+                         np.minimum(nbytes, dlc), out, is_remote=remote,
+                         channel=int_channels(bus)), ok
     idx = np.flatnonzero(ok)
     chan = int_channels(bus[idx])
-    start = state.start_time
     rows = fast_rows(g.rows[idx], stamp[idx] / 1000 + start, ident[idx],
                      np.full(len(idx), bi - ai > 4), np.minimum(nbytes, dlc)[idx],
                      out[idx], is_remote=remote[idx], channel=chan)
