@@ -49,6 +49,45 @@ def hex_before(words, end, count):
     return (v * _U64(65536) + (v >> _U64(32))) & _U64(0xFFFFFFFF), ok
 
 
+_DOTS = _U64(0x2E2E2E2E2E2E2E2E)
+_M7F = _U64(0x7F7F7F7F7F7F7F7F)
+
+
+def _dot(buf, words, start, end, ok):
+    """Position of the dot in each ``[start, end)`` (``end`` without one) -> (int64, ok).
+
+    A dot among the last 8 bytes of the field is found in the 64-bit word ending there (the
+    bytes equal to ``'.'`` flagged without carries between bytes, counted, and the flagged
+    byte located by the bit count below it); the fields without one there (no dot, or more
+    than 7 digits after it) are searched among the dots of ``buf``. Two dots: not ok.
+    """
+    x = words[end - 8 + PAD] ^ _DOTS
+    flags = ~(((x & _M7F) + _M7F) | x | _M7F)      # 0x80 in each byte that is a dot
+    flags &= ~_LOW[8 - np.clip(end - start, 0, 8)]    # only the bytes of the field
+    count = np.bitwise_count(flags)
+    dot = end - 8 + (np.bitwise_count(flags - _U64(1)) >> 3).astype(np.int64)
+    ok = ok & (count <= 1)
+    far = np.flatnonzero(count == 0)
+    if len(far):
+        d, good = _dot_search(buf, start[far], end[far])
+        dot[far] = d
+        ok[far] &= good
+    return dot, ok
+
+
+def _dot_search(buf, start, end):
+    """:func:`_dot` by a search among all dots of ``buf`` (any field length)."""
+    dots = np.flatnonzero(buf == 46)
+    if not len(dots):
+        return end, np.ones(len(start), dtype=bool)
+    di = np.searchsorted(dots, start)
+    d1 = dots[np.minimum(di, len(dots) - 1)]
+    d2 = dots[np.minimum(di + 1, len(dots) - 1)]
+    has = (di < len(dots)) & (d1 < end) & (d1 >= start)
+    good = ~(has & (di + 1 < len(dots)) & (d2 < end))
+    return np.where(has, d1, end), good
+
+
 def decimal(buf, words, start, end, ok):
     """Unsigned decimals ``D``, ``D.F``, ``.F``, ``D.`` in ``[start, end)`` -> (float64, ok).
 
@@ -57,17 +96,7 @@ def decimal(buf, words, start, end, ok):
     ``DF`` divided by the power of ten rounds as ``float()``). ``ok`` (the rows to consider)
     is not changed.
     """
-    dots = np.flatnonzero(buf == 46)
-    ok = ok.copy()
-    if len(dots):
-        di = np.searchsorted(dots, start)
-        d1 = dots[np.minimum(di, len(dots) - 1)]
-        d2 = dots[np.minimum(di + 1, len(dots) - 1)]
-        has = (di < len(dots)) & (d1 < end) & (d1 >= start)
-        ok &= ~(has & (di + 1 < len(dots)) & (d2 < end))
-        dot = np.where(has, d1, end)
-    else:
-        dot = end
+    dot, ok = _dot(buf, words, start, end, ok)
     n_int = dot - start
     n_frac = np.maximum(end - dot - 1, 0)
     ok &= (n_int <= 16) & (n_frac <= 8) & (n_int + n_frac >= 1)
