@@ -158,7 +158,12 @@ def _columns(lines):
     nbytes = np.where(remote, 0, nbytes)                   # can.Message drops remote data
     keep = min(raw.shape[1], max(8, int(nbytes[ok].max()) if ok.any() else 8))
     out = np.zeros((n, max(8, keep)), dtype=np.uint8)
-    out[:, :keep] = np.where(np.arange(keep) < nbytes[:, None], raw[:, :keep], 0)
+    if keep == 8 and raw.shape[1] >= 8 and raw.flags['C_CONTIGUOUS']:
+        # classic rows: the first 8 bytes of each row as one 64-bit word, masked to nbytes
+        first8 = np.ndarray((n,), dtype='<u8', buffer=raw, strides=(raw.strides[0],))
+        out.view(np.uint64)[:, 0] = first8 & wc.LOW_BYTES[np.clip(nbytes, 0, 8)]
+    else:
+        out[:, :keep] = np.where(np.arange(keep) < nbytes[:, None], raw[:, :keep], 0)
     frame_dlc = np.where(nbytes > 0, np.minimum(nbytes, dlc), 0)
     if ok.all():
         sel = np.arange(n)

@@ -51,7 +51,7 @@ def fast_rows(line, timestamp, arbitration_id, is_extended, nbytes, data, is_err
                     np.asarray(nbytes, np.uint8), data,
                     false if is_error is None else np.asarray(is_error, bool),
                     false if is_remote is None else np.asarray(is_remote, bool),
-                    np.full(n, None, dtype=object) if channel is None else channel)
+                    np.empty(n, dtype=object) if channel is None else channel)   # None
 
 
 def concat_rows(parts):

@@ -14,8 +14,9 @@ from nodes.can.textscan import exact_quotient
 
 _U64 = np.uint64
 _ZEROS = _U64(0x3030303030303030)
-#: _LOW[j]: the low j bytes of a 64-bit word set (j = 0..8).
-_LOW = np.array([(1 << (8 * j)) - 1 for j in range(9)], dtype=_U64)
+#: LOW_BYTES[j]: the low j bytes of a 64-bit word set (j = 0..8).
+LOW_BYTES = np.array([(1 << (8 * j)) - 1 for j in range(9)], dtype=_U64)
+_LOW = LOW_BYTES
 #: Zero bytes before and after the buffer in :func:`word_view` (index = position + PAD).
 PAD = 16
 
