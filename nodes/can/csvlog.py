@@ -153,7 +153,7 @@ def _columns(lines):
     ok &= (b64_len <= _MAX_B64)
     b64_len = np.where(ok, b64_len, 0)
     width = max(4, -(-int(b64_len.max() if n else 0) // 4) * 4)
-    raw, nbytes, good = _b64_by_length(buf, c5 + 1, b64_len, width, words)
+    raw, nbytes, good = _b64_fields(buf, c5 + 1, b64_len, width, words)
     ok &= good
     nbytes = np.where(remote, 0, nbytes)                   # can.Message drops remote data
     keep = min(raw.shape[1], max(8, int(nbytes[ok].max()) if ok.any() else 8))
@@ -227,53 +227,6 @@ def _b64_fields(buf, start, length, width, words=None):
     raw = raw.reshape(n, -1)
     raw[np.arange(3 * quads) >= (3 * nq)[:, None]] = 0
     return raw, 3 * nq - pad, ~bad
-
-
-def _b64_by_length(buf, start, length, width, words):
-    """:func:`_b64_fields` with the fields of each length decoded by ``binascii`` at once.
-
-    The fields of one length (a multiple of 4) are gathered as one matrix, their padding
-    ``=`` (one or two at the end) replaced by ``A`` (the bytes they stand for are dropped by
-    the byte count), and the whole matrix decoded as one base64 text in strict mode, which
-    accepts it only when every character is in the alphabet. A length whose fields it
-    rejects (another character, ``=`` elsewhere) is decoded by :func:`_b64_fields`, which
-    finds the rows at fault.
-    """
-    import binascii
-    n = len(start)
-    raw = np.zeros((n, 3 * (width // 4)), dtype=np.uint8)
-    nbytes = np.zeros(n, dtype=np.int64)
-    ok = length % 4 == 0
-    counts = np.bincount(length, minlength=1)
-    if counts[0] == n:
-        return raw, nbytes, ok
-    for size in np.flatnonzero(counts).tolist():
-        if size == 0 or size % 4:
-            continue
-        every = counts[size] == n
-        sel = np.arange(n) if every else np.flatnonzero(length == size)
-        at = start[sel] + _PAD
-        cols = np.empty((len(sel), -(-size // 8)), dtype=_U64)
-        for k in range(cols.shape[1]):
-            cols[:, k] = words[at + 8 * k]
-        chars = np.ascontiguousarray(cols.view(np.uint8)[:, :size])
-        last = chars[:, size - 1] == 61
-        two = last & (chars[:, size - 2] == 61)
-        chars[last, size - 1] = 65
-        chars[two, size - 2] = 65
-        try:
-            value = binascii.a2b_base64(chars.tobytes(), strict_mode=True)
-        except binascii.Error:
-            part, count, good = _b64_fields(buf, start[sel], length[sel], width, words)
-            raw[sel], nbytes[sel], ok[sel] = part, count, good
-            continue
-        value = np.frombuffer(value, np.uint8).reshape(len(sel), -1)
-        if every and value.shape[1] == raw.shape[1]:
-            raw = value                                 # read-only: the callers only read it
-        else:
-            raw[sel, :value.shape[1]] = value
-        nbytes[sel] = value.shape[1] - last - two
-    return raw, nbytes, ok
 
 
 def read_blocks(data, report):
