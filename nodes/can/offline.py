@@ -119,6 +119,8 @@ def decode_log(path, database, bound_map=None, source_address=None, channel=None
     the result's ``log`` says what was met. With ``threads`` the file is read in a worker
     thread, one block ahead of the decoder (:func:`prefetch`); the result is the same.
     """
+    from nodes.can.textlog import retain_freed_memory
+    retain_freed_memory()               # the reader's and the decoder's arrays, block by block
     report = LogReport()
     chunks = iter_frame_chunks(path, channel, chunk_frames, report, reader)
     result = decode_chunks(prefetch(chunks) if threads else chunks, database, bound_map,
