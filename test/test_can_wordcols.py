@@ -51,7 +51,7 @@ def test_decimal_equals_float_for_dots_anywhere_and_flags_the_rest():
         if e is not None and '.' in text and text.count('.') == 1:
             i, _, fr = text.partition('.')
             if len(i) <= 16 and len(fr) <= 8 and len(i) + 8 <= 18 \
-                    and text.strip() == text:
+                    and (i + fr).isdigit():
                 assert g, f
     # rows given as not ok stay not ok
     ok[::3] = False
