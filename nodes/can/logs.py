@@ -23,6 +23,7 @@ import zlib
 import numpy as np
 
 from nodes.can import frames as frames_mod
+from nodes.can import preread
 from nodes.can.logreport import LogDamaged, LogReport
 
 FORMATS = ('.asc', '.blf', '.trc', '.log', '.csv', '.mf4')
@@ -83,7 +84,9 @@ def open_reader(path):
 def read_bytes(path):
     """The file's bytes, gunzipped for ``.gz`` (a cut gzip stream keeps what decompressed)."""
     path = _check_file(path)
-    raw = path.read_bytes()
+    raw = preread.take(path)                # read at process start (can decode), if any
+    if raw is None:
+        raw = path.read_bytes()
     if path.suffix.lower() != '.gz':
         return raw, False
     try:

@@ -76,6 +76,11 @@ def _register_unavailable(sub, module_name, exc):
 def main(argv=None):
     """Run the console script; returns the process exit code."""
     words = sys.argv[1:] if argv is None else list(argv)
+    if argv is None and words[:2] == ['can', 'decode']:
+        from nodes.can import preread      # the log read while numpy and the CLI import
+        log = preread.log_argument(words[2:])
+        if log is not None:
+            preread.start(log)
     parser = build_parser(words[0] if words else None)
     args = parser.parse_args(words)
     try:
