@@ -15,7 +15,7 @@ import numpy as np
 from nodes.can import fixedcols
 from nodes.can import textscan as ts
 from nodes.can.textlog import (
-    concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
+    add_leftover_rows, concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
 
 _TRIGGER = re.compile(r'begin\s+triggerblock\s+\w+\s+(?P<datetime_string>.+)', re.IGNORECASE)
 _START = re.compile(r'^\d+\.\d+\s+Start of measurement')
@@ -194,10 +194,7 @@ def _fast(lines, skip_before):
         rest = np.concatenate([rest, g.rows[~good]])
     if len(rest):
         rest = np.sort(rest)
-        rows, good = _tokens(lines.subset(rest), skip_before - rest)
-        rows.line = rest[rows.line]
-        parts.append(rows)
-        ok[rest[good]] = True
+        add_leftover_rows(parts, ok, lines, rest, lambda sub: _tokens(sub, skip_before - rest))
     return concat_rows(parts), ok
 
 

@@ -28,7 +28,7 @@ from nodes.can import fixedcols
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
 from nodes.can.textlog import (
-    channel_values, concat_rows, fast_rows, merge, parsed_blocks, slow_lines)
+    add_leftover_rows, channel_values, concat_rows, fast_rows, merge, parsed_blocks, slow_lines)
 
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_BUSERROR = 0x00000080
@@ -208,10 +208,7 @@ def _fast(lines):
         rest = np.concatenate([rest, g.rows[~good]])
     if len(rest):
         rest = np.sort(rest)
-        rows, good = _tokens(lines.subset(rest))
-        rows.line = rest[rows.line]
-        parts.append(rows)
-        ok[rest[good]] = True
+        add_leftover_rows(parts, ok, lines, rest, _tokens)
     return concat_rows(parts), ok
 
 

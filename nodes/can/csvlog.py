@@ -15,7 +15,8 @@ import numpy as np
 from nodes.can import fixedcols
 from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
-from nodes.can.textlog import FastRows, concat_rows, fast_rows, merge, parsed_blocks, slow_lines
+from nodes.can.textlog import (
+    add_leftover_rows, concat_rows, fast_rows, FastRows, merge, parsed_blocks, slow_lines)
 
 _B64 = np.full(256, 255, dtype=np.uint8)
 for _i, _c in enumerate(b'ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/'):
@@ -249,10 +250,7 @@ def _fast(k, lines):
             parts = [_drop_head(rows, skip)]
     rest = np.flatnonzero(~ok)
     if len(rest):
-        sub, good = _tokens(lines.subset(rest))
-        sub.line = rest[sub.line]
-        parts.append(sub)
-        ok[rest[good]] = True
+        add_leftover_rows(parts, ok, lines, rest, _tokens)
     return concat_rows(parts), ok
 
 

@@ -308,3 +308,16 @@ def channel_values(buf, start, length, as_int=None):
 def _gather(buf, start, width):
     from nodes.can.textscan import gather
     return gather(buf, start, width)
+
+
+def add_leftover_rows(parts, ok, lines, rest, parse):
+    """Parse the lines ``rest`` of a block that the fast path left, into ``parts`` and ``ok``.
+
+    ``parse(sub)`` reads ``sub = lines.subset(rest)`` and returns ``(rows, good)`` with
+    line numbers relative to the subset; they are mapped back to the block's, and the lines
+    it parsed are marked in ``ok``.
+    """
+    rows, good = parse(lines.subset(rest))
+    rows.line = rest[rows.line]
+    parts.append(rows)
+    ok[rest[good]] = True

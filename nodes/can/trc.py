@@ -16,7 +16,7 @@ from nodes.can import fixedcols
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
 from nodes.can.textlog import (
-    concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
+    add_leftover_rows, concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
 
 _TYPES = {b'DT', b'FD', b'FB', b'FE', b'BI', b'RR'}
 _TYPE_CODES = np.array([np.frombuffer(t, '<u2')[0] for t in sorted(_TYPES)])
@@ -234,8 +234,5 @@ def _fast(lines, skip, state, fast):
         rest = np.flatnonzero(~ok)
         rest = rest[rest >= skip]
         if len(rest) and _classic_columns(state):
-            rows, good = _tokens(lines.subset(rest), state)
-            rows.line = rest[rows.line]
-            parts.append(rows)
-            ok[rest[good]] = True
+            add_leftover_rows(parts, ok, lines, rest, lambda sub: _tokens(sub, state))
     return concat_rows(parts), ok
