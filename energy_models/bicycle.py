@@ -44,9 +44,12 @@ import numpy as np
 
 from . import battery as _battery
 from . import cyclist as _cyclist
+from . import ebike_kernel as _ek
 from . import motor as _motor
+from .battery_kernel import N_BATTERY
 from .drivetrain import select_gears
 from .elementwise import as_values, ops
+from .jit import fast
 from .params import BOOL, ConfigError, FLOAT, FLOAT_LIST, Param, STR
 from .vehicle import _common, _source, Powertrain, PowertrainState, SOURCE_MEASURED_POWER
 
@@ -210,6 +213,7 @@ class Bicycle(Powertrain):
         # the same as tuples of floats, for the one-interval (float) path
         self._gears_t = tuple(self.gear_ratios.tolist()), tuple(self.upshift_mps.tolist()), \
             tuple(self.downshift_mps.tolist())
+        _ek.warm_up()          # Numba's one-time cost (compile or cache load) now, not later
 
     def initial_state(self):
         """Rested rider (configured initial fatigue), easiest gear, configured SoC if any."""
@@ -292,8 +296,174 @@ class Bicycle(Powertrain):
         out.update(rider)
         return new
 
+    # -- the chain as one kernel call (energy_models.ebike_kernel)
+
+    fused = True        # without measured inputs, the chain runs in ebike_kernel.cycle_step
+
+    def _can_fuse(self):
+        """Whether :mod:`energy_models.ebike_kernel` covers this configuration."""
+        return True
+
+    def _fused(self, iv, state):
+        """The kernel's (function, compiled) for ``iv``, or None for the element-wise chain.
+
+        One interval (floats): :func:`~energy_models.ebike_kernel.cycle_step`, compiled when
+        Numba is available, else the same function in Python. Arrays: the compiled loop
+        :func:`~energy_models.ebike_kernel.cycle_rows`, else None (the element-wise chain
+        on numpy arrays does the batch without Numba). Measured inputs, wind or curvature
+        profiles and other state classes take the element-wise chain.
+        """
+        if iv.measured or not self.fused or state.__class__ is not CyclistState \
+                or iv.wind_mps is not None or iv.curvature_1pm is not None \
+                or not self._can_fuse():
+            return None
+        if iv.speed_mps.__class__ is float:
+            fn = _ek.compiled('cycle_step')
+            return (fn, True) if fn is not None else (_ek.cycle_step, False)
+        fn = _ek.compiled('cycle_rows') if len(iv) else None
+        return (fn, True) if fn is not None else None
+
+    def _kernel_config(self):
+        """The configuration vector ``ebike_kernel.C_*`` (road, chain drive and rider)."""
+        ek, road, c = _ek, self.road, self.cyclist
+        cf = np.zeros(ek.N_CONFIG)
+        cf[ek.C_MT], cf[ek.C_C0], cf[ek.C_C1] = road.inertial_mass_kg, road.c0_n, road.c1_nspm
+        cf[ek.C_C2], cf[ek.C_M], cf[ek.C_WIND] = road.c2_ns2pm2, road.mass_kg, road.wind_mps
+        cf[ek.C_CCR], cf[ek.C_G] = road.cornering_coefficient, road.g
+        cf[ek.C_RW], cf[ek.C_ETA] = self.wheel_radius_m, self.efficiency
+        cf[ek.C_EREF], cf[ek.C_ESLOPE], cf[ek.C_WREF] = c.e_ref, c.e_slope, c.omega_ref
+        cf[ek.C_REST], cf[ek.C_K0], cf[ek.C_O2] = c.rest_power_w, c.k0, c.o2_energy_jpl
+        cf[ek.C_CP], cf[ek.C_WP], cf[ek.C_PMAX] = c.cp_w, c.w_prime_j, c.p_max_w
+        cf[ek.C_LC] = c.crank_length_m
+        cf[ek.C_POWER_BASIS] = c.fatigue_basis == 'power'
+        cf[ek.C_SKIBA], cf[ek.C_KREC] = c.recovery_model == 'skiba', c.recovery_rate_per_s
+        cf[ek.C_WBAL] = _cyclist.WBAL_MODELS.index(c.wbal_model)
+        for m, model in enumerate(_cyclist.WBAL_MODELS):
+            cf[ek.C_TRACK_D + m] = model in self.wbal_models
+        return cf
+
+    def _kernel_tables(self):
+        """The kernel's share levels and battery arguments (none for the bicycle)."""
+        one = np.ones(1)
+        return one, np.zeros(N_BATTERY), one, one, one, one
+
+    def _output_ids(self):
+        """The kernel outputs (``ebike_kernel.O_*``) this chain publishes, in its order."""
+        ek = _ek
+        ids = list(range(ek.O_CSRC + 1))
+        if self.kind == 'ebike':
+            ids += ek.E_BIKE_OUTPUTS
+        ids += range(ek.O_PC, ek.O_EXH + 1)
+        ids += [o for o, model in zip(ek.WBAL_OUTPUTS, _cyclist.WBAL_MODELS)
+                if model == self.cyclist.wbal_model or model in self.wbal_models]
+        return ids + [ek.O_WB, ek.O_DEPL]
+
+    def _fused_constants(self):
+        """(kernel arguments between the interval and the state, output names, positions of
+        the flags, of the integers, the W′ balance state index) for the current settings.
+
+        Rebuilt when the tracked W′ balance models or the rider change.
+        """
+        fc = self.__dict__.get('_fc')
+        if fc is None or fc[0] is not self.wbal_models or fc[1] is not self.cyclist:
+            ek = _ek
+            ids = self._output_ids()
+            pos = np.full(ek.N_OUT, ek.N_OUT, dtype=np.int64)
+            pos[ids] = np.arange(len(ids))
+            ratios, up, down = (np.ascontiguousarray(x, dtype=float) for x in (
+                self.gear_ratios, self.upshift_mps, self.downshift_mps))
+            args = (self._kernel_config(), up, down, ratios) + self._kernel_tables() + (pos,)
+            keys = tuple(ek.OUTPUTS[i] for i in ids)
+            flags = tuple(k for k, i in enumerate(ids) if i in ek.FLAGS)
+            ints = tuple(k for k, i in enumerate(ids) if i in ek.INTS)
+            wbal = ek.S_WBD + _cyclist.WBAL_MODELS.index(self.cyclist.wbal_model)
+            fc = self._fc = (self.wbal_models, self.cyclist, args, keys, flags, ints, wbal,
+                             [a.tolist() for a in args])
+        return fc
+
+    def _state_vector(self, state):
+        """``ebike_kernel.S_*`` of a :class:`CyclistState`."""
+        return [float(state.soc), state.fatigue, state.wbal_differential_j,
+                state.wbal_integral_j, state.wbal_bartram_j, state.sub_cp_work_j,
+                state.sub_cp_time_s]
+
+    def _new_state(self, state, s, gear, wbal):
+        """``state`` after the kernel: its state vector ``s`` (a list) and the gear."""
+        new = object.__new__(CyclistState)
+        d = new.__dict__
+        d.update(state.__dict__)
+        d['gear'] = gear
+        if self.has_battery:
+            d['soc'] = s[0]
+        d['fatigue'], d['wbal_differential_j'], d['wbal_integral_j'], d['wbal_bartram_j'], \
+            d['sub_cp_work_j'], d['sub_cp_time_s'] = s[1:]
+        d['w_prime_balance_j'] = s[wbal]
+        return new
+
+    def _run_step(self, fn, compiled, iv, state):
+        """One interval by ``ebike_kernel.cycle_step`` (``fn``): outputs as floats, state."""
+        _, _, args, keys, flags, ints, wbal, args_l = self._fused_constants()
+        b = self.__dict__.get('_buffers')
+        if b is None:
+            b = self._buffers = (np.zeros(_ek.N_INTERVAL), np.zeros(_ek.N_STATE),
+                                 np.zeros(_ek.N_OUT + 1))
+        ivec, st, res = b
+        if compiled:
+            ivec[0], ivec[1], ivec[2], ivec[3], ivec[4], ivec[5] = (
+                iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad, state.gear)
+            if state is not self.__dict__.get('_last'):     # else st holds it already
+                st[:] = self._state_vector(state)
+            gear = fast(fn)(ivec, *args, st, res)
+            vals = res.tolist()
+            s = st.tolist()
+        else:
+            s = self._state_vector(state)
+            vals = [0.0] * (_ek.N_OUT + 1)
+            gear = fn([iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad,
+                       state.gear], *args_l, s, vals)
+        for k in flags:
+            vals[k] = vals[k] > 0.5
+        for k in ints:
+            vals[k] = int(vals[k])
+        new = self._last = self._new_state(state, s, gear, wbal)
+        return dict(zip(keys, vals)), new
+
+    def _run_rows(self, fn, iv, state):
+        """The batch's intervals by the compiled ``ebike_kernel.cycle_rows`` (``fn``)."""
+        _, _, args, keys, flags, ints, wbal, _ = self._fused_constants()
+        n = len(iv)
+        per = [np.ascontiguousarray(np.broadcast_to(x, (n,)), dtype=float) for x in (
+            iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad)]
+        st = np.array(self._state_vector(state))
+        out = np.empty((_ek.N_OUT + 1, n))
+        gears = np.empty(n, dtype=np.int64)
+        gear0 = min(int(state.gear), len(self.gear_ratios) - 1)
+        last = fn(*per, gear0, *args, st, out, gears)
+        res = dict(zip(keys, out))
+        for k in flags:
+            res[keys[k]] = out[k] > 0.5
+        for k in ints:
+            res[keys[k]] = gears if keys[k] == 'gear' else np.zeros(n, dtype=np.int8)
+        return res, self._new_state(state, st.tolist(), int(last), wbal)
+
+    def _run_kernel(self, iv, state):
+        """(outputs, state) by the kernel, or None when the element-wise chain runs."""
+        got = self._fused(iv, state)
+        if got is None:
+            return None
+        fn, compiled = got
+        if iv.speed_mps.__class__ is float:
+            return self._run_step(fn, compiled, iv, state)
+        return self._run_rows(fn, iv, state)
+
     def run(self, iv, state):
-        """Backward bicycle chain; a power meter (and cadence) replaces the rider estimate."""
+        """Backward bicycle chain; a power meter (and cadence) replaces the rider estimate.
+
+        Without measured inputs the chain runs as one kernel call (:meth:`_run_kernel`).
+        """
+        got = self._run_kernel(iv, state)
+        if got is not None:
+            return got
         f_w, p_dem, omega_gear, last_gear, out = self._demand(iv, state)
         p_dem = coasting(p_dem, iv.measured.get('cadence_radps'))
         p_c, omega, source = self._measured_rider(iv, p_dem, omega_gear)
@@ -438,8 +608,40 @@ class Ebike(Bicycle):
             p_c = xp.where(has, p_c_meas, p_dem - p_m)
         return u, p_m, p_c, t_m, omega_m, t_clip, capped
 
+    def _can_fuse(self):
+        """The kernel's motor is the single-mode quadratic model (2.36)."""
+        return not self.motor.partial_k
+
+    def _kernel_config(self):
+        """The configuration vector ``ebike_kernel.C_*`` with the e-bike's part."""
+        ek, m, b = _ek, self.motor, self.battery
+        cf = super()._kernel_config()
+        cf[ek.C_EBIKE] = 1.0
+        cf[ek.C_ON_DEMAND] = self.mode == 'on_demand'
+        cf[ek.C_FATIGUE_RULE] = self.objective == 'fatigue'
+        cf[ek.C_SHARE], cf[ek.C_MAXW] = self.rider_share, self.max_assist_w
+        cf[ek.C_FADE0], cf[ek.C_CUT] = self.fade_start, self.cutoff
+        cf[ek.C_PEDAL], cf[ek.C_HUB] = self.require_pedalling, self.motor_position == 'hub'
+        cf[ek.C_ZETA], cf[ek.C_FFRAC] = self.zeta, self.fatigue_fraction
+        cf[ek.C_MRATIO], cf[ek.C_PEAK], cf[ek.C_BASE] = (self.motor_ratio, m.peak_torque_nm,
+                                                         m.base_speed_radps)
+        cf[ek.C_KM0:ek.C_KM6 + 1] = m.k
+        cf[ek.C_AUX], cf[ek.C_CAP] = self.aux_power_w, b.capacity_c
+        cf[ek.C_SOCMIN], cf[ek.C_SOCMAX] = b.soc_min, b.soc_max
+        return cf
+
+    def _kernel_tables(self):
+        """The share levels and the battery's ``kernel_args``."""
+        return (np.array(self._levels_t, dtype=float),) + tuple(self.battery.kernel_args())
+
     def run(self, iv, state):
-        """Backward e-bike chain: demand split by u, motor (2.36), battery with SoC (2.41)."""
+        """Backward e-bike chain: demand split by u, motor (2.36), battery with SoC (2.41).
+
+        Without measured inputs the chain runs as one kernel call (:meth:`_run_kernel`).
+        """
+        got = self._run_kernel(iv, state)
+        if got is not None:
+            return got
         f_w, p_dem, omega_gear, last_gear, out = self._demand(iv, state)
         xp = ops(f_w)
         w_m = iv.measured.get('cadence_radps')

@@ -692,27 +692,7 @@ def warm_up():
     return all(done)
 
 
-_FAST = {}
-
-
-def fast(fn):
-    """The machine-code entry of compiled kernel ``fn`` once it has one signature, else ``fn``.
-
-    Numba's dispatcher types every argument on each call (about a quarter of a fused
-    step's call); with a single compiled signature — the online step always passes the same
-    array types — its entry point is called directly. The first call goes through the
-    dispatcher, so a call with other types would have added a signature (and is then always
-    dispatched).
-    """
-    hit = _FAST.get(fn)
-    if hit is not None:
-        return hit
-    sigs = fn.signatures
-    if len(sigs) != 1 or not _FAST.get((fn, 'seen')):
-        _FAST[(fn, 'seen')] = True
-        return fn
-    hit = _FAST[fn] = fn.overloads[sigs[0]].entry_point
-    return hit
+fast = jit.fast      # the machine-code entry of a compiled kernel (see energy_models.jit)
 
 
 def compiled(name):

@@ -1,7 +1,7 @@
 """Optional Numba compilation of the plain-number kernels, with a user cache directory.
 
 The kernels (:mod:`energy_models.ems_kernel`, :mod:`energy_models.hybrid_kernel`,
-:mod:`energy_models.battery_kernel`) are plain Python functions on sequences and floats; the
+:mod:`energy_models.battery_kernel`, :mod:`energy_models.ebike_kernel`) are plain Python functions on sequences and floats; the
 component relations they call (quadratic motor (2.36), Willans (2.24), battery (2.39)-(2.41))
 are plain functions marked with :func:`jitable`, the same functions the model classes call on
 floats (and, in a loop, on arrays). When Numba is installed (and ``VEHICLE_ENERGY_NUMBA`` is
@@ -23,9 +23,10 @@ import tempfile
 DISABLED = os.environ.get('VEHICLE_ENERGY_NUMBA', '1') == '0'
 # modules whose source the compiled kernels contain (the cache key)
 _SOURCES = ('jit.py', 'ems_kernel.py', 'hybrid_kernel.py', 'battery_kernel.py', 'motor.py',
-            'engine.py', 'road_load.py', 'drivetrain.py')
+            'engine.py', 'road_load.py', 'drivetrain.py', 'ebike_kernel.py')
 _HELPERS = []
 _STATE = {}
+_FAST = {}
 
 
 def jitable(f):
@@ -116,6 +117,26 @@ def njit(fn):
         return numba.njit(cache=True, nogil=True)(fn)
     finally:
         config.CACHE_DIR = saved
+
+
+def fast(fn):
+    """The machine-code entry of compiled kernel ``fn`` once it has one signature, else ``fn``.
+
+    Numba's dispatcher types every argument on each call (about a quarter of a fused
+    step's call); with a single compiled signature — the online step always passes the same
+    array types — its entry point is called directly. The first call goes through the
+    dispatcher, so a call with other types would have added a signature (and is then always
+    dispatched).
+    """
+    hit = _FAST.get(fn)
+    if hit is not None:
+        return hit
+    sigs = fn.signatures
+    if len(sigs) != 1 or not _FAST.get((fn, 'seen')):
+        _FAST[(fn, 'seen')] = True
+        return fn
+    hit = _FAST[fn] = fn.overloads[sigs[0]].entry_point
+    return hit
 
 
 def compiled_once(cache, name, fn, warm):
