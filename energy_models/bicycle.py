@@ -359,10 +359,12 @@ class Bicycle(Powertrain):
         return ids + [ek.O_WB, ek.O_DEPL]
 
     def _fused_constants(self):
-        """(kernel arguments between the interval and the state, output names, positions of
-        the flags, of the integers, the W′ balance state index) for the current settings.
+        """What the kernel calls pass unchanged from one interval to the next.
 
-        Rebuilt when the tracked W′ balance models or the rider change.
+        (tracked W′ balance models, rider, kernel arguments between the interval and the
+        state, output names, positions of the flags, of the integers, the state index of the
+        published W′ balance, the arguments as lists): rebuilt when the tracked W′ balance
+        models or the rider change.
         """
         fc = self.__dict__.get('_fc')
         if fc is None or fc[0] is not self.wbal_models or fc[1] is not self.cyclist:

@@ -157,7 +157,10 @@ def choose_share(p_dem, v, omega_gear, active, levels, cf):
 
 @jit.jitable
 def _wbal_integral(p, dt, tau, wbal0, cf):
-    """Skiba 2012 integral W′bal after one interval: E⁺ = E e^(-Δt/τ) + (P−CP)⁺ τ (1 − e^(-Δt/τ))."""
+    """Skiba 2012 integral W′bal [J] after one interval of power p [W], Δt [s], τ [s].
+
+    Expended E = W′ − W′bal: E⁺ = E e^(-Δt/τ) + max(P − CP, 0) τ (1 − e^(-Δt/τ)).
+    """
     x = -dt / tau
     excess = p - cf[C_CP]
     excess = 0.0 if 0.0 > excess else excess

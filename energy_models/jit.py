@@ -1,10 +1,11 @@
 """Optional Numba compilation of the plain-number kernels, with a user cache directory.
 
 The kernels (:mod:`energy_models.ems_kernel`, :mod:`energy_models.hybrid_kernel`,
-:mod:`energy_models.battery_kernel`, :mod:`energy_models.ebike_kernel`) are plain Python functions on sequences and floats; the
-component relations they call (quadratic motor (2.36), Willans (2.24), battery (2.39)-(2.41))
-are plain functions marked with :func:`jitable`, the same functions the model classes call on
-floats (and, in a loop, on arrays). When Numba is installed (and ``VEHICLE_ENERGY_NUMBA`` is
+:mod:`energy_models.battery_kernel`, :mod:`energy_models.ebike_kernel`) are plain Python
+functions on sequences and floats; the component relations they call (quadratic motor
+(2.36), Willans (2.24), battery (2.39)-(2.41), road load (2.2)/(2.3))
+are plain functions marked with :func:`jitable`, the same functions the model classes call
+on floats (and, in a loop, on arrays). When Numba is installed (and ``VEHICLE_ENERGY_NUMBA`` is
 not ``0``) :func:`njit` compiles a kernel with those helpers; otherwise the same source runs
 as Python.
 
