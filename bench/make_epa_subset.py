@@ -78,6 +78,14 @@ BEV_KEEP = [('make', 'Represented Test Veh Make'), ('model', 'Represented Test V
             ('axle_ratio', 'Axle Ratio'), ('nv_ratio', 'N/V Ratio')] + KEEP[-3:]
 BEV_FE_COLUMNS = ['udds_kwh_per_100mi', 'hwfet_kwh_per_100mi', 'source_unit']
 FE_COLUMNS = ['ftp_mpg', 'ftp_bag1_mpg', 'ftp_bag2_mpg', 'ftp_bag3_mpg', 'hwfe_mpg']
+# SAE J2951 drive-quality ratings of the trace actually driven, % (test against target):
+# inertia work ratio, absolute speed change ratio, energy economy rating; per test, averaged
+# per group like the fuel economy; 99.99 (and any |value| >= DRIVE_NOT_GIVEN) = not given
+DRIVE_QUALITY = [('iwr_pct', 'DT-Inertia Work Ratio Rating'),
+                 ('ascr_pct', 'DT-Absolute Speed Change Ratg'),
+                 ('eer_pct', 'DT-Energy Economy Rating')]
+DRIVE_COLUMNS = [f'{test}_{name}' for test in ('ftp', 'hwfe') for name, _ in DRIVE_QUALITY]
+DRIVE_NOT_GIVEN = 99.0
 # 48 V mild hybrids (belt starter-generator: stop-start, small recuperation) as the list
 # names them; kept as engine vehicles, flagged in the output column ``mild_hybrid``
 MILD_HYBRID_NAMES = re.compile(r'mhev|etorque|eq ?boost|mild', re.I)
@@ -88,6 +96,23 @@ def _positive(text):
         return float(text) > 0
     except ValueError:
         return False
+
+
+def _rating(text):
+    try:
+        v = float(text)
+    except ValueError:
+        return None
+    return v if abs(v) < DRIVE_NOT_GIVEN else None
+
+
+def drive_quality(tests):
+    """Mean J2951 ratings of a group's tests: {column suffix: text} ('' = none given)."""
+    out = {}
+    for name, src in DRIVE_QUALITY:
+        vals = [v for v in (_rating(t.get(src, '')) for t in tests) if v is not None]
+        out[name] = f'{sum(vals) / len(vals):.4f}' if vals else ''
+    return out
 
 
 def _harmonic(values):
@@ -132,6 +157,9 @@ def select(rows):
             row[f'ftp_bag{i}_mpg'] = f'{_harmonic([t[f"FE Bag {i}"] for t in f]):.4f}'
         row['hwfe_mpg'] = f'{_harmonic([t["RND_ADJ_FE"] for t in tests["HWY"]]):.4f}'
         row['mild_hybrid'] = 'Y' if MILD_HYBRID_NAMES.search(row['model']) else 'N'
+        for test, kind in (('ftp', 'FTP'), ('hwfe', 'HWY')):
+            for name, text in drive_quality(tests[kind]).items():
+                row[f'{test}_{name}'] = text
         out.append(row)
     out.sort(key=lambda r: (r['make'].lower(), r['model'].lower(), r['test_vehicle_id'],
                             r['configuration']))
@@ -191,7 +219,8 @@ def main(argv=None):
     if args.bev:
         out, cols = select_bev(rows), [k for k, _ in BEV_KEEP] + BEV_FE_COLUMNS
     else:
-        out, cols = select(rows), [k for k, _ in KEEP] + FE_COLUMNS + ['mild_hybrid']
+        out, cols = select(rows), [k for k, _ in KEEP] + FE_COLUMNS + ['mild_hybrid'] \
+            + DRIVE_COLUMNS
     args.out = args.out or str(BEV_OUT if args.bev else OUT)
     with open(args.out, 'w', newline='') as fh:
         w = csv.DictWriter(fh, cols, lineterminator='\n')

@@ -91,6 +91,7 @@ class VehicleConstants:
     unlocked_efficiency: float = 0.8965         # transmission efficiency with the converter open
     cutoff_rpm: float = 1220                   # decel fuel cut-off only above this (0: idle)
     stop_start_share: float = 0.04019               # stop-start: share of standstill engine-off
+    drive_quality_share: float = 1.0          # share of the J2951 inertia correction (1: all)
 
 
 def load_rows(path=DATA):
@@ -194,15 +195,50 @@ def _mpg(fuel_j, distance_m):
     return (distance_m / 1609.344) / gallons
 
 
+DRIVE_COLUMN = {'udds': 'ftp_iwr_pct', 'hwfet': 'hwfe_iwr_pct'}
+
+
+def driven_inertia_factor(row, cycle, vc=VehicleConstants()):
+    """Inertial work of the trace driven over the target's, 1 + IWR/100 (SAE J2951) [-].
+
+    The list gives per test the inertia work rating IWR = (IW_D − IW_T)/IW_T · 100 of the
+    driven trace D against the target trace T, IW = Σ M_e max(a, 0) v Δt the positive
+    inertial work of the equivalent inertia (the FTP's for ``udds``, the HWFE's for
+    ``hwfet``; column :data:`DRIVE_COLUMN`). Scaling the simulated vehicle's inertial mass
+    by this factor scales the inertial work of the simulated cycle by it, so the compared
+    work is the work the laboratory driver actually made the vehicle do (its road-load work
+    is left as the target's: the list's energy rating mixes in the distance). Empty (not
+    given): 1. ``vc.drive_quality_share`` scales the correction (1: physical).
+    """
+    text = (row.get(DRIVE_COLUMN[cycle]) or '').strip()
+    if not text or not vc.drive_quality_share:
+        return 1.0
+    return 1.0 + vc.drive_quality_share * float(text) / 100.0
+
+
+def driven_config(cfg, factor):
+    """The validated config with the inertial mass m + m_r scaled by ``factor`` (flat road)."""
+    if factor == 1.0:
+        return cfg
+    return cfg.replace(vehicle__mass_kg=cfg['vehicle.mass_kg'] * factor,
+                       vehicle__rotating_mass_kg=cfg['vehicle.rotating_mass_kg'] * factor)
+
+
 def predict(row, vc=VehicleConstants(), specs=None, geometry=True):
     """Predicted hot-UDDS and HWFET fuel economy [mpg] and diagnostics of one car.
 
     ``specs``: the engine spec table (:func:`spec_table`; ``()`` = the list's columns alone);
-    ``geometry``: use its geometry and rating columns (:func:`vehicle_values`).
+    ``geometry``: use its geometry and rating columns (:func:`vehicle_values`). Each cycle is
+    run with the inertia of the trace driven (:func:`driven_inertia_factor`).
     """
-    pt = build_powertrain(validate_config(vehicle_values(row, vc, specs, geometry)))
+    cfg = validate_config(vehicle_values(row, vc, specs, geometry))
+    built = {}
     out = {}
     for name in ('udds', 'hwfet'):
+        factor = driven_inertia_factor(row, name, vc)
+        if factor not in built:
+            built[factor] = build_powertrain(driven_config(cfg, factor))
+        pt = built[factor]
         t, v, slope = testlist.cycle(name)
         res = simulate(pt, t, v, slope)
         o = res.outputs
