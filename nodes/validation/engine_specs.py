@@ -44,6 +44,9 @@ VALVETRAINS = ('dohc', 'sohc', 'ohv')
 DISPLACEMENT_TOL_L = 0.05
 COMPRESSION_RANGE = (6.0, 25.0)          # engine.compression_ratio's schema range
 BOOSTED = ('turbo', 'supercharged', 'twincharged', 'electric-assist-turbo')
+# a 48 V belt or crank starter-generator named in the engine line (the list does not name
+# these mild hybrids): an electrically assisted turbocharger or compressor runs from it too
+MILD_HYBRID_ENGINE = re.compile(r'48 ?v\b|\bisg\b|eq ?boost|\bmhev\b|mild hybrid', re.I)
 
 _TABLE = []
 
@@ -171,6 +174,17 @@ def aspiration(spec, guessed_turbo):
     if kind:
         return 'turbo' if kind in BOOSTED else 'natural'
     return 'turbo' if guessed_turbo else 'natural'
+
+
+def mild_hybrid(spec):
+    """Whether a table line describes a 48 V mild hybrid (starter-generator).
+
+    Aspiration ``electric-assist-turbo`` (the electric compressor or turbocharger assist
+    needs the 48 V system) or an engine name with 48 V, ISG, EQ Boost, MHEV or "mild
+    hybrid" (:data:`MILD_HYBRID_ENGINE`).
+    """
+    return bool(spec) and (spec.get('aspiration') == 'electric-assist-turbo'
+                           or bool(MILD_HYBRID_ENGINE.search(spec.get('engine', ''))))
 
 
 def geometry_values(spec):

@@ -92,6 +92,7 @@ class VehicleConstants:
     cutoff_rpm: float = 1220                   # decel fuel cut-off only above this (0: idle)
     stop_start_share: float = 0.04019               # stop-start: share of standstill engine-off
     drive_quality_share: float = 1.0          # share of the J2951 inertia correction (1: all)
+    mild_hybrid_stop_share: float = 1.0       # 48 V starter-generator: engine off at every stop
 
 
 def load_rows(path=DATA):
@@ -173,8 +174,12 @@ def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True):
         'gearbox.axle_ratio': number(row, 'axle_ratio'),
     }
     spec = engine_specs.engine_spec(row, spec_table(specs))
+    mild = mild_hybrid(row) or engine_specs.mild_hybrid(spec)
     if spec:
-        values.update(engine_specs.spec_values(spec, turbo, mild_hybrid(row), geometry))
+        values.update(engine_specs.spec_values(spec, turbo, mild, geometry))
+    if mild:
+        values['engine.stop_start'] = True
+        values['engine.stop_start_share'] = vc.mild_hybrid_stop_share
     return values
 
 
@@ -182,7 +187,13 @@ def mild_hybrid(row):
     """Whether the list names the car a 48 V mild hybrid (column ``mild_hybrid``).
 
     A belt starter-generator stops the engine at standstill and restarts it; its small
-    recuperation and boost are not modelled (the engine vehicle gets stop-start).
+    recuperation and boost are not modelled (the engine vehicle gets stop-start). The
+    spec table names the others (:func:`nodes.validation.engine_specs.mild_hybrid`). A
+    12 V starter's stop-start (``engine.stop_start_share`` = ``stop_start_share``) is
+    inhibited by battery, climate and warm-up conditions most of a test's stops; the
+    starter-generator restarts the engine without the starter (and its 48 V battery holds
+    the accessories), so a mild hybrid stops it at every stop
+    (``mild_hybrid_stop_share``, 1).
     """
     return (row.get('mild_hybrid') or 'N').strip() == 'Y'
 
