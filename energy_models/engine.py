@@ -63,6 +63,10 @@ PARAMETERS = (
           'with engine.stop_start: share of the standstill time the engine is off (expected '
           'value; the rest of it idles: stops the controller does not take for warm-up, '
           'battery or climate reasons, the shut-down delay, the restart)'),
+    Param('engine.efficiency_factor', FLOAT, 1.0, '-', 0.5, 2.0,
+          'measured calibration (W10): the fuel power of the map is divided by this (the '
+          'Willans coefficients k_e0..k_e4 and the deactivation saving); 1 = the map as '
+          'configured'),
     Param('engine.deactivation_k_e0', FLOAT, 0.0, 'N*m', 0.0, 500.0,
           'cylinder deactivation (W6): k_e0 falls by this while the engine runs on part '
           'of its cylinders (torque ≤ engine.deactivation_max_torque_nm, speed within the '
@@ -221,19 +225,28 @@ class Engine:
 
     @classmethod
     def from_config(cls, cfg):
-        """Build from a validated config."""
+        """Build from a validated config.
+
+        ``engine.efficiency_factor`` f (W10): P_f = P_f,map / f. (2.24) is linear in k_e0..k_e4,
+        so the coefficients (and the deactivation saving Δk_e0 of (W6)) are divided by f and
+        every user of the map (the ICEV chain, the hybrid kernel) sees the calibrated one.
+        """
         s = cfg.section('engine')
+        f = s['efficiency_factor']
+        ks = [s[k] / f for k in ('k_e0', 'k_e1', 'k_e2', 'k_e3', 'k_e4')]
+        deact = tuple(s[k] for k in DEACTIVATION)
+        deact = (deact[0] / f,) + deact[1:]
         model = s['full_load_model']
         coeffs = {'natural': ('k_e5', 'k_e6', 'k_e7'),
                   'turbo': ('k_e8', 'k_e9', 'k_e10', 'k_e11', 'k_e12')}.get(model, ())
-        return cls(Willans(s['k_e0'], s['k_e1'], s['k_e2'], s['k_e3'], s['k_e4']),
+        return cls(Willans(*ks),
                    s['idle_speed_radps'], s['launch_speed_radps'] or s['idle_speed_radps'],
                    s['max_speed_radps'], model, tuple(s[k] for k in coeffs), s['stop_start'],
                    s['aux_power_w'], s['fuel_lhv_jpkg'], s['fuel_density_kgpl'],
                    s['high_load_fraction'], s['high_load_fuel_factor'],
                    s['charge_unmet_power'],
                    max(s['cutoff_min_speed_radps'], s['idle_speed_radps']),
-                   tuple(s[k] for k in DEACTIVATION) if s['deactivation_k_e0'] else (),
+                   deact if s['deactivation_k_e0'] else (),
                    s['stop_start_share'])
 
     def max_torque(self, omega):

@@ -1,0 +1,123 @@
+"""Engine-family calibration from measured tests: one efficiency factor per family (W10).
+
+A user method, not a spec-sheet model: it uses **measured fuel of other vehicles** (or the
+user's own tests of the vehicle), never only its specifications. The model's fuel power is
+divided by the factor f (``engine.efficiency_factor``, (W10)), so a fuel economy scales by
+f exactly and a fuel per distance by 1/f. For tests i with predicted and measured fuel
+per distance q_p,i and q_m,i the least-squares fit in logarithms is
+
+    ln f = mean_i ln(q_p,i / q_m,i)        (the geometric mean of the ratios)
+
+(:func:`fit_efficiency_factor`); :func:`config_fragment` gives the config values that carry
+it. In the EPA validation a vehicle's family is its engine spec table line (make,
+displacement, cylinders, model pattern and power range of one engine), else make,
+displacement to 0.1 L and cylinders (:func:`family_key`); :func:`family_factors` fits one
+factor per family on the training rows only, :func:`calibrated_records` applies it to the
+rows whose family has a training sibling (the others keep the spec-only figure).
+"""
+import math
+
+import numpy as np
+
+from nodes.validation import engine_specs, testlist
+
+FACTOR_RANGE = (0.5, 2.0)      # engine.efficiency_factor's schema range
+
+
+def fit_efficiency_factor(predicted, measured):
+    """Efficiency factor f [-] from predicted and measured fuel per distance of some tests.
+
+    ``predicted``, ``measured``: sequences of the same length of fuel per distance (any one
+    unit: L/100 km, g/km, kWh per mile of fuel) of the same tests, positive and finite.
+    Returns f with ln f = mean ln(predicted/measured), so the calibrated model's fuel is
+    predicted/f. Raises ValueError on an empty, unequal or non-positive input and when f
+    falls outside :data:`FACTOR_RANGE` (the model and the tests disagree beyond a
+    calibration: check the vehicle data).
+    """
+    p = np.asarray(predicted, dtype=float).ravel()
+    m = np.asarray(measured, dtype=float).ravel()
+    if not len(p) or p.shape != m.shape:
+        raise ValueError(f'need equal, non-empty predicted and measured (got {len(p)} and '
+                         f'{len(m)})')
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(m)) and np.all(p > 0)
+            and np.all(m > 0)):
+        raise ValueError('predicted and measured fuel must be positive and finite')
+    f = float(np.exp(np.mean(np.log(p / m))))
+    if not FACTOR_RANGE[0] <= f <= FACTOR_RANGE[1]:
+        raise ValueError(f'efficiency factor {f:.3g} outside {FACTOR_RANGE[0]:g}-'
+                         f'{FACTOR_RANGE[1]:g}: model and tests disagree beyond a calibration')
+    return f
+
+
+def config_fragment(factor):
+    """The config values of a fitted factor: ``{'engine': {'efficiency_factor': f}}``."""
+    return {'engine': {'efficiency_factor': round(float(factor), 5)}}
+
+
+def family_key(row, table):
+    """Engine family of a list row: its spec table line, else make, displacement, cylinders."""
+    spec = engine_specs.engine_spec(row, table) if table else {}
+    if spec:
+        return ('line', spec['line'])
+    disp = testlist.number(row, 'displacement_l')
+    return ('engine', row['make'].strip().upper(), round(disp, 1),
+            int(testlist.number(row, 'cylinders', 0)))
+
+
+def family_factors(rows, records, table):
+    """One factor per family fitted on the training records (``split`` = training) only.
+
+    ``records``: :func:`nodes.validation.report.epa_records` of ``rows`` (predicted and
+    measured fuel economy per cycle); fuel per distance is 1/mpg. Returns {key: (f, n)}
+    with n the number of training vehicles of the family.
+    """
+    tests = {}
+    for row, rec in zip(rows, records):
+        if rec.get('split') != 'training' or 'udds_err' not in rec:
+            continue
+        t = tests.setdefault(family_key(row, table), ([], [], [0]))
+        for cyc in ('udds', 'hwfet'):
+            t[0].append(1.0 / rec[f'{cyc}_pred'])
+            t[1].append(1.0 / rec[f'{cyc}_meas'])
+        t[2][0] += 1
+    out = {}
+    for key, (p, m, n) in tests.items():
+        try:
+            out[key] = (fit_efficiency_factor(p, m), n[0])
+        except ValueError:
+            continue
+    return out
+
+
+def calibrated_records(rows, records, table):
+    """Records with the family factor applied where the family has a training sibling.
+
+    A training vehicle is calibrated with its own family's factor (in-sample); a held-out
+    vehicle only with the factor of its training siblings. Each record gets
+    ``family_sibling`` (True: a factor applied) and ``family_factor``; fuel economy is
+    f × the spec-only prediction ((W10): fuel divided by f), the measured values unchanged.
+    """
+    factors = family_factors(rows, records, table)
+    out = []
+    for row, rec in zip(rows, records):
+        r = dict(rec)
+        fit = factors.get(family_key(row, table))
+        r['family_sibling'] = fit is not None
+        r['family_factor'] = fit[0] if fit else 1.0
+        if fit and 'udds_err' in r:
+            for cyc in ('udds', 'hwfet'):
+                r[f'{cyc}_pred'] = rec[f'{cyc}_pred'] * fit[0]
+                r[f'{cyc}_err'] = r[f'{cyc}_pred'] / r[f'{cyc}_meas'] - 1.0
+        out.append(r)
+    return out
+
+
+def summary(records):
+    """Mean |error| over both cycles: held-out with and without a training sibling, all."""
+    def mean_abs(rs):
+        e = [abs(r[f'{c}_err']) for r in rs for c in ('udds', 'hwfet') if 'udds_err' in r]
+        return (float(np.mean(e)) if e else math.nan), len(rs)
+    held = [r for r in records if r['split'] == 'held-out']
+    return {'all': mean_abs(records), 'held_out': mean_abs(held),
+            'held_out_sibling': mean_abs([r for r in held if r['family_sibling']]),
+            'held_out_no_sibling': mean_abs([r for r in held if not r['family_sibling']])}
