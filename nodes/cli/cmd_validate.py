@@ -40,6 +40,10 @@ def register(subparsers):
                            help="the spec table without its geometry and rating columns "
                                 "(bore, stroke, valve train, rated speed, peak torque, "
                                 "redline)")
+            q.add_argument('--family-calibration', action='store_true',
+                           help='also the engine-family calibration: one efficiency factor '
+                                'per family fitted on measured tests of training siblings '
+                                '(uses measured data, not specs)')
             q.add_argument('--limit', type=int, default=0, metavar='N',
                            help='the first N vehicles of the list only')
         q.set_defaults(func=_list_command(name))
@@ -73,7 +77,7 @@ def _list_command(name):
     def run(args):
         from nodes.validation import report
         _check_png(args.plot)
-        listed = nogeo = None
+        listed = nogeo = family_text = fam = None
         if name == 'epa':
             from nodes.validation import epa
             specs = _specs(args)
@@ -84,6 +88,11 @@ def _list_command(name):
             listed = report.epa_records(rows, specs=()) if specs != () else None
             if specs != () and not args.no_geometry:
                 nogeo = report.epa_records(rows, specs=specs, geometry=False)
+            if args.family_calibration:
+                text, cal = report.family_section(rows, records, epa.spec_table(specs))
+                family_text = text.split('\n', 2)[2]
+                from nodes.validation import family
+                fam = family.summary(cal)
         else:
             records = report.bev_records()
         unit = 'mpg' if name == 'epa' else 'kWh/100 mi'
@@ -94,6 +103,8 @@ def _list_command(name):
             s['list_columns_alone'] = report.summary(listed)
         if nogeo is not None:
             s['without_geometry'] = report.summary(nogeo)
+        if fam is not None:
+            s['family_calibration'] = {k: {'mean_abs': v[0], 'n': v[1]} for k, v in fam.items()}
         if args.json:
             print(json.dumps(s, indent=2))
         else:
@@ -116,6 +127,9 @@ def _list_command(name):
             print(report.worst_table(records, args.worst, unit))
             print(f"\n{s['representable']}/{s['n']} representable; mean |error| over both "
                   f"cycles {100 * s['both']['mean_abs']:.2f} %")
+            if family_text:
+                print('\nengine-family calibration (measured tests of siblings, not specs)',
+                      family_text, sep='\n\n')
             if name == 'bev':
                 for row, why in report.bev_excluded():
                     print(f"excluded {row['make']} {row['model']} "

@@ -1,0 +1,171 @@
+"""EPA validation terms: the trace driven (J2951), 48 V mild hybrids, family calibration (W10).
+
+Hand calculations: the inertial work of a cycle scales with the driven inertia factor; the
+efficiency factor divides the fuel exactly; the family fit recovers a known factor from a
+small table written in tmp_path.
+"""
+import csv
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from energy_models import build_powertrain, simulate, validate_config
+from energy_models.params import ConfigError
+from nodes.validation import engine_specs, epa, family, testlist
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _make_subset():
+    spec = importlib.util.spec_from_file_location(
+        'make_epa_subset', ROOT / 'bench' / 'make_epa_subset.py')
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _row(**kw):
+    row = dict(epa.load_rows()[0])
+    row.update(kw)
+    return row
+
+
+def test_drive_quality_columns_join_per_group():
+    mk = _make_subset()
+    base = {'Represented Test Veh Make': 'MAKE', 'Represented Test Veh Model': 'Sedan',
+            'Test Vehicle ID': 'A1', 'Test Veh Configuration #': '1',
+            'Test Veh Displacement (L)': '2.0', 'Rated Horsepower': '150',
+            '# of Cylinders and Rotors': '4', 'Tested Transmission Type Code': 'A',
+            '# of Gears': '6', 'Transmission Lockup?': 'Y', 'Drive System Code': 'F',
+            'Equivalent Test Weight (lbs.)': '3500', 'Axle Ratio': '3.5', 'N/V Ratio': '28',
+            'Target Coef A (lbf)': '30', 'Target Coef B (lbf/mph)': '0.2',
+            'Target Coef C (lbf/mph**2)': '0.02', 'Vehicle Type': 'Car',
+            'Test Fuel Type Description': 'Tier 2 Cert Gasoline',
+            'Analytically Derived FE?': 'No', 'FE Bag 1': '28', 'FE Bag 2': '30',
+            'FE Bag 3': '33'}
+
+    def test(cat, iwr, ascr='1.0', eer=''):
+        proc = 'Federal fuel 2-day exhaust (w/can load)' if cat == 'FTP' else 'HWFE'
+        return dict(base, **{'Test Category': cat, 'Test Procedure Description': proc,
+                             'RND_ADJ_FE': '30', 'DT-Inertia Work Ratio Rating': iwr,
+                             'DT-Absolute Speed Change Ratg': ascr,
+                             'DT-Energy Economy Rating': eer})
+    out = mk.select([test('FTP', '2.0'), test('FTP', '4.0'), test('FTP', '99.99'),
+                     test('HWY', '99.99', '99.99'), test('HWY', '', '')])
+    assert len(out) == 1
+    r = out[0]
+    assert float(r['ftp_iwr_pct']) == pytest.approx(3.0)      # mean of 2 and 4; 99.99 = none
+    assert float(r['ftp_ascr_pct']) == pytest.approx(1.0)
+    assert r['ftp_eer_pct'] == '' and r['hwfe_iwr_pct'] == '' and r['hwfe_ascr_pct'] == ''
+    shipped = epa.load_rows()
+    assert all(k in shipped[0] for k in mk.DRIVE_COLUMNS)
+    assert sum(1 for x in shipped if x['ftp_iwr_pct']) > 900
+
+
+def test_driven_inertia_scales_the_inertial_work_of_the_cycle():
+    row = _row(ftp_iwr_pct='4.0000', hwfe_iwr_pct='')
+    assert epa.driven_inertia_factor(row, 'udds') == pytest.approx(1.04)
+    assert epa.driven_inertia_factor(row, 'hwfet') == 1.0                # not given
+    off = epa.VehicleConstants(drive_quality_share=0.0)
+    assert epa.driven_inertia_factor(row, 'udds', off) == 1.0
+    cfg = validate_config(epa.vehicle_values(row))
+    base, driven = build_powertrain(cfg), build_powertrain(epa.driven_config(cfg, 1.04))
+    m_t = cfg['vehicle.mass_kg'] + cfg['vehicle.rotating_mass_kg']
+    assert driven.road.inertial_mass_kg == pytest.approx(1.04 * m_t)
+    # hand calculation: IW = Σ m_t max(a, 0) v Δt over the UDDS scales by the factor
+    t, v, _ = testlist.cycle('udds')
+    a = np.diff(v) / np.diff(t)
+    vm = 0.5 * (v[1:] + v[:-1])
+    iw = np.sum(np.maximum(a, 0) * vm * np.diff(t))
+    assert driven.road.inertial_mass_kg * iw == pytest.approx(1.04 * m_t * iw)
+    # energy balance: the extra fuel pays at most the extra inertial work through a ~0.9
+    # drivetrain at the Willans slope (e ~ 0.35-0.45), and at least part of it (some of the
+    # extra kinetic energy is spent on the road load while coasting instead of in the brakes)
+    outs = [simulate(pt, t, v, np.zeros_like(t)).outputs for pt in (base, driven)]
+    fuel = [np.sum(o['fuel_power_w'] * o['dt_s']) for o in outs]
+    extra_work = 0.04 * m_t * iw
+    assert 0.3 < extra_work / 0.9 / (fuel[1] - fuel[0]) < 0.7
+    p0 = epa.predict(row, off)
+    p1 = epa.predict(row)
+    assert p1['udds'] < p0['udds'] and p1['hwfet'] == pytest.approx(p0['hwfet'])
+
+
+def test_mild_hybrid_from_the_spec_table_stops_at_every_stop():
+    table = engine_specs.load_table()
+    rows = epa.load_rows()
+    eat = [r for r in rows
+           if engine_specs.engine_spec(r, table).get('aspiration') == 'electric-assist-turbo']
+    assert len(eat) == 13
+    for r in eat[:3]:
+        assert engine_specs.mild_hybrid(engine_specs.engine_spec(r, table))
+        v = epa.vehicle_values(r)
+        assert v['engine.stop_start'] and v['engine.stop_start_share'] == 1.0
+    assert engine_specs.mild_hybrid({'engine': 'M256 3.0 I6 turbo with 48V EQ Boost ISG',
+                                     'aspiration': ''})
+    assert not engine_specs.mild_hybrid({'engine': 'Pentastar 3.6 V6', 'aspiration': 'natural'})
+    assert not engine_specs.mild_hybrid({})
+    plain = next(r for r in rows if not engine_specs.mild_hybrid(
+        engine_specs.engine_spec(r, table)) and not epa.mild_hybrid(r))
+    assert epa.vehicle_values(plain)['engine.stop_start_share'] == pytest.approx(
+        epa.VehicleConstants().stop_start_share)
+
+
+def test_efficiency_factor_divides_the_fuel_exactly():
+    row = epa.load_rows()[0]
+    values = epa.vehicle_values(row)
+    t, v, slope = testlist.cycle('udds')
+    fuel = []
+    for f in (1.0, 1.25):
+        pt = build_powertrain(validate_config(dict(values, **{'engine.efficiency_factor': f})))
+        o = simulate(pt, t, v, slope).outputs
+        fuel.append(np.sum(o['fuel_power_w'] * o['dt_s']))
+    assert fuel[1] == pytest.approx(fuel[0] / 1.25, rel=1e-9)
+    with pytest.raises(ConfigError, match='engine.efficiency_factor'):
+        validate_config(dict(values, **{'engine.efficiency_factor': 3.0}))
+
+
+def test_fit_efficiency_factor_hand_calculation_and_bad_input():
+    # predicted 10 and 12, measured 8 and 10: ln f = (ln 1.25 + ln 1.2) / 2
+    assert family.fit_efficiency_factor([10, 12], [8, 10]) == pytest.approx(
+        np.sqrt(1.25 * 1.2))
+    assert family.config_fragment(1.1) == {'engine': {'efficiency_factor': 1.1}}
+    for p, m in (([], []), ([1, 2], [1]), ([1, -2], [1, 2]), ([1, np.nan], [1, 1]),
+                 ([10], [1])):
+        with pytest.raises(ValueError):
+            family.fit_efficiency_factor(p, m)
+
+
+def test_family_calibration_recovers_a_known_factor(tmp_path):
+    """A small list in tmp_path whose 'measured' tests are a family's true efficiency."""
+    src = epa.load_rows()
+    table = engine_specs.load_table()
+    camry = [r for r in src if 'CAMRY' in r['model'].upper() and r['displacement_l'] == '2.487']
+    other = next(r for r in src if r['make'] == 'Porsche')
+    rows = camry[:4] + [other, dict(other)]
+    true = 1.08                                   # the family's real efficiency over the map
+    records = []
+    for i, r in enumerate(rows):
+        p = {'udds': 30.0 + i, 'hwfet': 40.0 + i}    # the spec-only prediction [mpg]
+        f = true if r in camry else 1.0
+        records.append({'split': 'training' if i % 2 == 0 else 'held-out',
+                        **{f'{c}_pred': p[c] for c in p},
+                        **{f'{c}_meas': p[c] * f for c in p},
+                        **{f'{c}_err': 1 / f - 1 for c in p}})
+    path = tmp_path / 'list.csv'
+    with open(path, 'w', newline='') as fh:
+        w = csv.DictWriter(fh, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    rows = testlist.load_rows(path)
+    factors = family.family_factors(rows, records, table)
+    key = family.family_key(rows[0], table)
+    assert key == family.family_key(rows[1], table) != family.family_key(rows[4], table)
+    assert factors[key] == (pytest.approx(true), 2)       # training rows 0 and 2 only
+    cal = family.calibrated_records(rows, records, table)
+    for r in cal[:4]:
+        assert r['family_sibling'] and abs(r['udds_err']) < 1e-12 and abs(r['hwfet_err']) < 1e-12
+    assert cal[5]['family_sibling'] and cal[5]['family_factor'] == pytest.approx(1.0)
+    s = family.summary(cal)
+    assert s['held_out_sibling'][1] == 3 and s['held_out_no_sibling'][1] == 0
