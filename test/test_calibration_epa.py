@@ -180,7 +180,9 @@ def test_generic_sedan_config_reproduces_the_validated_model(bench):
         _, t, v, s = load_cycle(name)
         got = simulate(pt, t, v, s).summary['fuel_l_per_100km']
         assert got == pytest.approx(stated, abs=0.006), name
-    # the same model as the validation: HWFET mpg of the bench equals the file's
+    # the same model as the validation: HWFET mpg of the bench equals the file's (the
+    # file is the vehicle on the target trace: without the per-test J2951 inertia)
     _, t, v, s = load_cycle('hwfet')
     l100 = simulate(pt, t, v, s).summary['fuel_l_per_100km']
-    assert 235.215 / l100 == pytest.approx(bench.predict(row)['hwfet'], rel=2e-3)
+    target = bench.VehicleConstants(drive_quality_share=0.0)
+    assert 235.215 / l100 == pytest.approx(bench.predict(row, target)['hwfet'], rel=2e-3)
