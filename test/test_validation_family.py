@@ -169,3 +169,18 @@ def test_family_calibration_recovers_a_known_factor(tmp_path):
     assert cal[5]['family_sibling'] and cal[5]['family_factor'] == pytest.approx(1.0)
     s = family.summary(cal)
     assert s['held_out_sibling'][1] == 3 and s['held_out_no_sibling'][1] == 0
+
+
+def test_top_gear_nv_from_siblings_of_one_gearbox():
+    def row(model, nv, axle='3.56'):
+        return {'make': 'Porsche', 'model': model, 'displacement_l': '3.000', 'cylinders': '6',
+                'transmission_code': 'M', 'gears': '7', 'axle_ratio': axle, 'nv_ratio': nv}
+    rows = [row('GTS', '27.2'), row('S', '41.3'), row('S wide tyres', '29.0'),
+            row('other axle', '41.3', '3.89')]
+    assert epa.top_gear_nv(rows[1], rows) == 27.2         # 41.3 > 1.3 x 27.2: another gear
+    assert epa.top_gear_nv(rows[2], rows) == 29.0         # within tyre radii: its own
+    assert epa.top_gear_nv(rows[3], rows) == 41.3         # other axle: other group
+    assert epa.top_gear_nv({'nv_ratio': '30'}, rows) == 30.0    # no group columns: its own
+    shipped = [r for r in epa.load_rows() if r['model'] == '911 Carrera S'
+               and r['transmission_code'] == 'M']
+    assert shipped and epa.vehicle_values(shipped[0])['gearbox.nv_ratio_rpm_per_mph'] == 27.2

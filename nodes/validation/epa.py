@@ -117,6 +117,48 @@ def guessed_turbo(row):
     return number(row, 'rated_hp') * HP_W / 1e3 / number(row, 'displacement_l') > TURBO_KW_PER_L
 
 
+NV_SIBLING_FACTOR = 1.3
+_TOP_NV = {}
+
+
+def _nv_group(row):
+    return tuple((row.get(k) or '').strip().upper() for k in (
+        'make', 'displacement_l', 'cylinders', 'transmission_code', 'gears', 'axle_ratio'))
+
+
+def top_gear_nv(row, rows=None):
+    """The top gear's N/V [rpm/mph] of a row, checked against its siblings in the list.
+
+    N/V = i_axle i_top / (2π r_w) (per mph): rows of one make, engine (displacement,
+    cylinders), transmission (code, gears) and axle ratio have the same i_axle i_top, and
+    their N/V can differ only by the tyre's rolling radius (a few per cent between the
+    wheel options of one model). An N/V above :data:`NV_SIBLING_FACTOR` times the smallest
+    of the group cannot be the same top gear (adjacent gears of a 6- to 9-speed gearbox
+    differ by 1.15-1.3, two gears by more): it is another gear's, and the group's smallest,
+    the tallest gear listed, is the top gear. ``rows``: the list to compare with (default
+    the shipped one).
+    """
+    nv = number(row, 'nv_ratio')
+    if rows is None:
+        if not _TOP_NV:
+            _TOP_NV.update(_top_nv_table(load_rows()))
+        table = _TOP_NV
+    else:
+        table = _top_nv_table(rows)
+    low = table.get(_nv_group(row), nv)
+    return low if nv > NV_SIBLING_FACTOR * low else nv
+
+
+def _top_nv_table(rows):
+    out = {}
+    for r in rows:
+        nv = number(r, 'nv_ratio')
+        if 5.0 <= nv <= 200.0:
+            key = _nv_group(r)
+            out[key] = min(out.get(key, nv), nv)
+    return out
+
+
 def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True):
     """Flat config values of one car from its test-list columns (see module docstring).
 
@@ -136,7 +178,7 @@ def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True):
     idle = float(np.clip(vc.idle_rpm * (4.0 / z) ** vc.idle_cylinder_exponent, 500.0, 1000.0))
     launch = vc.converter_launch_rpm if kind in ('automatic', 'cvt') else vc.launch_rpm
     converter = kind in ('automatic', 'cvt') and row.get('lockup', 'Y').strip() == 'Y'
-    nv = number(row, 'nv_ratio')
+    nv = top_gear_nv(row)
     values = {
         'gearbox.lockup_speed_mps': vc.lockup_mps if converter else 0.0,
         'gearbox.unlocked_efficiency': vc.unlocked_efficiency,
