@@ -184,3 +184,23 @@ def test_top_gear_nv_from_siblings_of_one_gearbox():
     shipped = [r for r in epa.load_rows() if r['model'] == '911 Carrera S'
                and r['transmission_code'] == 'M']
     assert shipped and epa.vehicle_values(shipped[0])['gearbox.nv_ratio_rpm_per_mph'] == 27.2
+
+
+def test_calibrate_vehicle_on_its_own_tests_returns_a_working_fragment():
+    values = epa.vehicle_values(epa.load_rows()[0])
+    pt = build_powertrain(validate_config(values))
+    t, v, s = testlist.cycle('hwfet')
+    hwy = simulate(pt, t, v, s).summary['fuel_l_per_100km']
+    city = simulate(pt, *testlist.cycle('udds')).summary['fuel_l_per_100km']
+    # the real car uses 10 % less fuel than the model on both tests: factor 1.1
+    tests = [{'cycle': 'udds', 'fuel_l_per_100km': city / 1.1},
+             {'t_s': t, 'speed_mps': v, 'fuel_l_per_100km': hwy / 1.1}]
+    fragment, rep = family.calibrate_vehicle(values, tests)
+    f = fragment['engine']['efficiency_factor']
+    assert f == pytest.approx(1.1, rel=1e-4)
+    calibrated = dict(values, **{'engine.efficiency_factor': f})
+    got = simulate(build_powertrain(validate_config(calibrated)), t, v, s).summary
+    assert got['fuel_l_per_100km'] == pytest.approx(hwy / 1.1, rel=1e-4)
+    assert [round(c / m, 4) for _, m, c in rep] == [1.0, 1.0]
+    with pytest.raises(ValueError, match='test 0'):
+        family.calibrate_vehicle(values, [{'fuel_l_per_100km': 8.0}])

@@ -54,6 +54,38 @@ def config_fragment(factor):
     return {'engine': {'efficiency_factor': round(float(factor), 5)}}
 
 
+def calibrate_vehicle(values, tests):
+    """Fit a vehicle's efficiency factor on its own measured tests: a config fragment.
+
+    ``values``: the vehicle's flat config values (as for
+    :func:`energy_models.validate_config`; without ``engine.efficiency_factor`` or with 1);
+    ``tests``: measured tests, each a dict with the measured ``fuel_l_per_100km`` and either
+    ``cycle`` (a bundled cycle name: ``udds``, ``hwfet``, ...) or the trace driven,
+    ``t_s`` and ``speed_mps`` (and optionally ``slope_rad``). The model is run on each test;
+    :func:`fit_efficiency_factor` on the predicted and measured fuel per distance. Returns
+    (fragment, report): :func:`config_fragment` and a list of (predicted, measured,
+    calibrated) L/100 km per test. Raises ValueError on a test without fuel or trace.
+    """
+    from energy_models import build_powertrain, simulate, validate_config
+    pt = build_powertrain(validate_config(dict(values, **{'engine.efficiency_factor': 1.0})))
+    predicted, measured = [], []
+    for i, test in enumerate(tests):
+        if 'cycle' in test:
+            t, v, slope = testlist.cycle(test['cycle'])
+        elif 't_s' in test and 'speed_mps' in test:
+            t = np.asarray(test['t_s'], dtype=float)
+            v = np.asarray(test['speed_mps'], dtype=float)
+            slope = np.asarray(test.get('slope_rad', np.zeros_like(t)), dtype=float)
+        else:
+            raise ValueError(f'test {i}: needs cycle or t_s and speed_mps')
+        if 'fuel_l_per_100km' not in test:
+            raise ValueError(f'test {i}: needs fuel_l_per_100km (measured)')
+        predicted.append(simulate(pt, t, v, slope).summary['fuel_l_per_100km'])
+        measured.append(float(test['fuel_l_per_100km']))
+    f = fit_efficiency_factor(predicted, measured)
+    return config_fragment(f), [(p, m, p / f) for p, m in zip(predicted, measured)]
+
+
 def family_key(row, table):
     """Engine family of a list row: its spec table line, else make, displacement, cylinders."""
     spec = engine_specs.engine_spec(row, table) if table else {}

@@ -299,14 +299,32 @@ def bev_feature_bound(rows, records):
     return linear_bound(cols, [x for _, x in pairs])
 
 
-def subset_note(rows):
-    """One sentence: what the gasoline subset holds and what the filter left out."""
+def subset_note(rows, table=None):
+    """Sentences: what the gasoline subset holds, what the filter left out, the list rules."""
+    table = epa.spec_table() if table is None else table
     mild = sum(epa.mild_hybrid(r) for r in rows)
+    spec_mild = sum(1 for r in rows if not epa.mild_hybrid(r)
+                    and engine_specs.mild_hybrid(engine_specs.engine_spec(r, table)))
+    iwr = [epa.driven_inertia_factor(r, c) for r in rows for c in ('udds', 'hwfet')]
+    iwr = np.array([x for x in iwr if x != 1.0])
+    nv = [r for r in rows if epa.top_gear_nv(r) != epa.number(r, 'nv_ratio')]
     return (f'The {len(rows)} vehicles are every gasoline car and light truck of the list with '
             'a measured FTP (all three bags) and HWFE test, less the plug-in and full hybrids '
             '(32 test configurations with a charge-depleting test, 80 more by name; counted in '
-            f'`config/validation/README.md`); the {mild} 48 V mild hybrids the list names '
-            '(MHEV) are kept, with stop-start.')
+            f'`config/validation/README.md`). 48 V mild hybrids: the {mild} the list names '
+            f'(MHEV) and {spec_mild} more whose engine spec table line names the 48 V '
+            'starter-generator (an electrically assisted turbocharger or compressor, 48 V, '
+            'ISG, EQ Boost) stop the engine at every stop; their recuperation and boost are '
+            'not modelled. **The trace driven:** each cycle is run with the inertia of the '
+            'trace the laboratory driver drove, 1 + IWR/100 (SAE J2951 inertia work rating of '
+            f'the FTP or HWFE tests, shipped per vehicle; {len(iwr)} of the {2 * len(rows)} '
+            f'vehicle cycles have one, factor {iwr.min():.3f}-{iwr.max():.3f}, median '
+            f'{np.median(iwr):.4f}). **Top gear:** an N/V above '
+            f'{epa.NV_SIBLING_FACTOR:g} times the smallest of the rows of the same make, '
+            'engine, transmission and axle ratio is another gear\'s (the same gearbox and '
+            'axle differ only by tyre radius), so the smallest is taken '
+            f'({len(nv)} rows: ' + ', '.join(sorted({f"{r['make']} {r['model']}" for r in nv}))
+            + ').')
 
 
 def dyno_notes(results, gas=()):
@@ -475,7 +493,7 @@ def gasoline_section(gas, gas_list, gas_nogeo=None):
     out = ['## Gasoline cars and light trucks (EPA 2022 Test Car List)', '',
            'City: hot UDDS against FTP bags 3 + 2; highway: HWFET against HWFE. The global '
            'constants were tuned on the even rows (training half); the odd rows are held '
-           f'out. {subset_note(rows)}', '', coverage_note(gas, table), '',
+           f'out. {subset_note(rows, table)}', '', coverage_note(gas, table), '',
            geometry_note(gas, table), '',
            '**Mean |error| over both cycles, the list\'s columns alone against the spec '
            'table** (the same global constants, tuned with the table; the former tuning on '
