@@ -2,9 +2,9 @@
 
 The guard runs the whole held-out half (odd rows, never used for tuning) with the engine
 spec table and asserts the errors stay near what ``bench/validate_epa.py`` measured and
-docs/calibration.md reports (held-out, 459 cars: city mean |error| 6.3 %, mean +0.0 %;
-highway 4.2 %, mean -0.4 %; FTP composite with the cold start modelled 6.3 %, mean -0.2 %;
-bag 3 mean -0.5 %).
+docs/calibration.md reports (held-out, 459 cars: city mean |error| 6.1 %, mean -0.1 %;
+highway 4.0 %, mean -0.7 %; FTP composite with the cold start modelled 6.1 %, mean -0.4 %;
+bag 3 mean -0.7 %; manuals 5.63 % over both cycles).
 """
 import csv
 import importlib.util
@@ -115,17 +115,19 @@ def test_epa_held_out_errors_regression_guard(bench):
     e = bench.errors(rows)
     assert len(e['udds']) == len(rows) == 459            # no vehicle skipped
     city, hwy = bench.stats(e['udds']), bench.stats(e['hwfet'])
-    assert city['mean_abs'] < 0.065 and hwy['mean_abs'] < 0.044   # measured 6.3 / 4.2 %
+    assert city['mean_abs'] < 0.064 and hwy['mean_abs'] < 0.042   # measured 6.1 / 4.0 %
     assert abs(city['mean']) < 0.02 and abs(hwy['mean']) < 0.025
     assert city['median_abs'] < 0.05 and hwy['median_abs'] < 0.035   # 4.5 / 3.2 %
     both = np.abs(np.concatenate([e['udds'], e['hwfet']])).mean()
-    assert both < 0.0540                                 # measured 5.24 % (5.45 % before)
+    assert both < 0.0525                                 # measured 5.05 % (5.24 % before)
     assert abs(bench.stats(e['bag3'])['mean']) < 0.02    # hot-start penalty: bag 3 unbiased
     ftp = bench.stats(e['ftp'])                          # cold start modelled
     assert ftp['mean_abs'] < 0.069 and abs(ftp['mean']) < 0.02
     manual = e['kind'] == 'manual'
     assert e['hwfet'][manual].mean() > -0.04             # was -8.6 % before the manual rule
     assert abs(e['udds'][manual].mean()) < 0.03          # was +4.4 %
+    both_manual = np.abs(np.concatenate([e['udds'][manual], e['hwfet'][manual]])).mean()
+    assert both_manual < 0.06                            # 5.63 % (6.10 % before the N/V rule)
 
 
 def test_cold_start_penalty_matches_bag_1_minus_bag_3(bench):

@@ -560,9 +560,10 @@ def family_section(rows, gas, table):
              'the fuel of the map divided by it; `vehicle-energy validate epa '
              f'--family-calibration`). {n_fam} families have training vehicles. The '
              'spec-only figures above stay the product\'s estimate for a vehicle without '
-             'measured tests; a user with tests of the vehicle or of its siblings fits the '
-             'factor with `nodes.validation.family.fit_efficiency_factor` and puts '
-             '`config_fragment` into the vehicle config.', '',
+             'measured tests; a user with measured tests of the vehicle (bundled cycles or '
+             'driven traces with the measured L/100 km) gets the factor as a config fragment '
+             'from `nodes.validation.family.calibrate_vehicle`, or from '
+             '`fit_efficiency_factor` on predicted and measured fuel of siblings.', '',
              '| rows | n | spec-only mean abs, both cycles | family-calibrated |',
              '|---|---|---|---|']
     for key, label in (('held_out', 'held-out half'),
