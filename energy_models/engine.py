@@ -477,3 +477,43 @@ def check_engine(values):
     if (inv_e < 1.0).any():
         raise ConfigError('engine.k_e2..k_e4 give 1/e < 1 (efficiency above 100 %) somewhere '
                           f'in 0..{wmax:g} rad/s')
+
+
+def starter_generator_fuel_saving_j(brake_power_w, dt_s, engine_mode, speed_mps,
+                                    engine_speed_radps, engine, efficiency, max_power_w,
+                                    round_trip_efficiency):
+    """Fuel [J] a 48 V starter-generator saves over a charge-sustaining trace (W11).
+
+    The machine on the crank (belt or integrated) recovers braking power that the friction
+    brakes would take, P_rec = min(η_t P_brake, P_sg,max) per interval, and stores it with
+    the round-trip efficiency η_rt. Over a trace that starts and ends at the same state of
+    charge, the stored energy E = η_rt Σ P_rec Δt supplies the accessories: first while the
+    engine is off at standstill (their energy was not charged to fuel there), then in place
+    of the alternator while the engine runs on fuel (traction, slip, idle; in cut-off the
+    vehicle's inertia drives them for free), where each joule of accessory load costs
+    1/e(ω) of fuel (the slope of (2.24) at the interval's engine speed). The saving is the
+    fuel of the displaced running-engine accessory load::
+
+        ΔE_f = Σ_on P_aux/e(ω) Δt · min(1, max(0, E − E_aux,off) / E_aux,on)        (W11)
+
+    Boost (electric torque on acceleration) is not modelled, so this is the lower end of
+    what such a system saves. Arrays per interval: ``brake_power_w`` friction-brake power
+    at the wheels [W], ``dt_s``, ``engine_mode`` (the ICEV chain's modes), ``speed_mps``, ``engine_speed_radps``; ``engine``: :class:`Engine` (its
+    Willans coefficients and accessory load); ``efficiency``: η_t.
+    """
+    dt = np.asarray(dt_s, dtype=float)
+    mode = np.asarray(engine_mode)
+    rec = np.minimum(np.maximum(np.asarray(brake_power_w, dtype=float), 0.0) * efficiency,
+                     max_power_w)
+    stored = round_trip_efficiency * float(np.sum(rec * dt))
+    on = (mode == MODE_TRACTION) | (mode == MODE_SLIP) | (mode == MODE_IDLE)   # on fuel
+    off = (mode == MODE_OFF) & (np.asarray(speed_mps) <= 0)
+    aux_off = engine.aux_power_w * float(np.sum(dt[off]))
+    aux_on = engine.aux_power_w * float(np.sum(dt[on]))
+    if aux_on <= 0.0:
+        return 0.0
+    w = engine.willans
+    inv_e = willans_inverse_efficiency(np.asarray(engine_speed_radps, dtype=float)[on],
+                                       w.k_e2, w.k_e3, w.k_e4)
+    fuel_on = engine.aux_power_w * float(np.sum(inv_e * dt[on]))
+    return fuel_on * min(1.0, max(0.0, stored - aux_off) / aux_on)

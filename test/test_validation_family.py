@@ -204,3 +204,43 @@ def test_calibrate_vehicle_on_its_own_tests_returns_a_working_fragment():
     assert [round(c / m, 4) for _, m, c in rep] == [1.0, 1.0]
     with pytest.raises(ValueError, match='test 0'):
         family.calibrate_vehicle(values, [{'fuel_l_per_100km': 8.0}])
+
+
+def test_starter_generator_saving_hand_calculation():
+    from energy_models.engine import (MODE_CUTOFF, MODE_OFF, MODE_TRACTION,
+                                      starter_generator_fuel_saving_j,
+                                      willans_inverse_efficiency)
+    eng = build_powertrain(validate_config(epa.vehicle_values(epa.load_rows()[0]))).engine
+    assert eng.aux_power_w == pytest.approx(600.0)
+    w = 200.0
+    inv_e = willans_inverse_efficiency(w, eng.willans.k_e2, eng.willans.k_e3, eng.willans.k_e4)
+    # 10 s braking (cut-off), 20 s standing engine off, 100 s running at ω = 200 rad/s
+    mode = np.array([MODE_CUTOFF] * 10 + [MODE_OFF] * 20 + [MODE_TRACTION] * 100)
+    speed = np.r_[np.full(10, 10.0), np.zeros(20), np.full(100, 10.0)]
+    omega = np.r_[np.full(10, w), np.zeros(20), np.full(100, w)]
+    dt = np.ones(130)
+
+    def saving(brake_w):
+        brake = np.r_[np.full(10, brake_w), np.zeros(120)]
+        return starter_generator_fuel_saving_j(brake, dt, mode, speed, omega, eng, 0.9,
+                                               12e3, 0.8)
+    # 20 kW: min(0.9 * 20, 12) kW * 10 s * 0.8 = 96 kJ stored; 12 kJ feed the stop;
+    # 84 kJ > 60 kJ of running accessories: all of their fuel, 60 kJ / e(ω)
+    assert saving(20e3) == pytest.approx(60e3 * inv_e)
+    # 2 kW: 0.8 * 1.8 kW * 10 s = 14.4 kJ; 2.4 kJ left after the stop: 4 % of 60 kJ
+    assert saving(2e3) == pytest.approx(0.04 * 60e3 * inv_e)
+    assert saving(1e3) == 0.0                          # 7.2 kJ: not even the stop
+
+
+def test_mild_hybrid_recovery_in_the_validation():
+    table = engine_specs.load_table()
+    row = next(r for r in epa.load_rows() if r['model'] == 'E 450 4MATIC')
+    assert epa.is_mild_hybrid(row) and not epa.mild_hybrid(row)      # the table names it
+    import dataclasses
+    off = dataclasses.replace(epa.VehicleConstants(), starter_generator_power_w=0.0)
+    p, p0 = epa.predict(row), epa.predict(row, off)
+    assert p['udds'] > 1.03 * p0['udds']                  # the city recovers braking energy
+    assert p['hwfet'] > p0['hwfet']
+    plain = next(r for r in epa.load_rows() if not epa.is_mild_hybrid(r))
+    assert epa.predict(plain) == epa.predict(plain, off)
+    assert engine_specs.engine_spec(row, table)

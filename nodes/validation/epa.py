@@ -50,6 +50,7 @@ import numpy as np
 
 from energy_models import build_powertrain, generic, simulate, validate_config
 from energy_models.constants import LB_KG
+from energy_models.engine import starter_generator_fuel_saving_j
 from energy_models.fitting import coordinate_search, levenberg_marquardt
 from energy_models.params import ConfigError
 from nodes.common.config import share_dir
@@ -93,6 +94,8 @@ class VehicleConstants:
     stop_start_share: float = 0.04019               # stop-start: share of standstill engine-off
     drive_quality_share: float = 1.0          # share of the J2951 inertia correction (1: all)
     mild_hybrid_stop_share: float = 1.0       # 48 V starter-generator: engine off at every stop
+    starter_generator_power_w: float = 12e3   # its recuperation limit (W11); 0: no recovery
+    starter_generator_round_trip: float = 0.8   # machine, inverter and 48 V battery, both ways
 
 
 def load_rows(path=DATA):
@@ -216,13 +219,32 @@ def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True):
         'gearbox.axle_ratio': number(row, 'axle_ratio'),
     }
     spec = engine_specs.engine_spec(row, spec_table(specs))
-    mild = mild_hybrid(row) or engine_specs.mild_hybrid(spec)
+    mild = is_mild_hybrid(row, specs)
     if spec:
         values.update(engine_specs.spec_values(spec, turbo, mild, geometry))
     if mild:
         values['engine.stop_start'] = True
         values['engine.stop_start_share'] = vc.mild_hybrid_stop_share
     return values
+
+
+def is_mild_hybrid(row, specs=None):
+    """A 48 V mild hybrid: named by the list (:func:`mild_hybrid`) or by its spec table line."""
+    return mild_hybrid(row) or engine_specs.mild_hybrid(
+        engine_specs.engine_spec(row, spec_table(specs)))
+
+
+def starter_generator_saving_j(pt, o, vc=VehicleConstants(), mask=None):
+    """Fuel [J] a mild hybrid's starter-generator saves on the simulated outputs ``o`` (W11).
+
+    :func:`energy_models.engine.starter_generator_fuel_saving_j` with the global machine
+    power and round-trip efficiency of ``vc``; ``mask``: the intervals of a part of the cycle.
+    """
+    m = slice(None) if mask is None else mask
+    return starter_generator_fuel_saving_j(
+        o['friction_brake_power_w'][m], o['dt_s'][m], o['engine_mode'][m], o['speed_mps'][m],
+        o['engine_speed_radps'][m], pt.engine, pt.efficiency, vc.starter_generator_power_w,
+        vc.starter_generator_round_trip)
 
 
 def mild_hybrid(row):
@@ -285,6 +307,7 @@ def predict(row, vc=VehicleConstants(), specs=None, geometry=True):
     run with the inertia of the trace driven (:func:`driven_inertia_factor`).
     """
     cfg = validate_config(vehicle_values(row, vc, specs, geometry))
+    mild = is_mild_hybrid(row, specs)
     built = {}
     out = {}
     for name in ('udds', 'hwfet'):
@@ -297,6 +320,11 @@ def predict(row, vc=VehicleConstants(), specs=None, geometry=True):
         o = res.outputs
         e = o['fuel_power_w'] * o['dt_s']
         d = o['speed_mps'] * o['dt_s']
+        if mild and vc.starter_generator_power_w:      # (W11), spread over its intervals
+            first = o['t_s'] <= BAG1_END_S
+            for part in (first, ~first):
+                saved = starter_generator_saving_j(pt, o, vc, part)
+                e = np.where(part, e * (1.0 - saved / max(e[part].sum(), 1e-9)), e)
         out[name] = _mpg(e.sum(), d.sum())
         out[name + '_unmet_kj'] = float(np.sum(o['engine_power_deficit_w'] * o['dt_s'])) / 1e3
         if name == 'udds':
