@@ -498,8 +498,9 @@ def starter_generator_fuel_saving_j(brake_power_w, dt_s, engine_mode, speed_mps,
 
     Boost (electric torque on acceleration) is not modelled, so this is the lower end of
     what such a system saves. Arrays per interval: ``brake_power_w`` friction-brake power
-    at the wheels [W], ``dt_s``, ``engine_mode`` (the ICEV chain's modes), ``speed_mps``, ``engine_speed_radps``; ``engine``: :class:`Engine` (its
-    Willans coefficients and accessory load); ``efficiency``: η_t.
+    at the wheels [W], ``dt_s``, ``engine_mode`` (the ICEV chain's modes), ``speed_mps``,
+    ``engine_speed_radps``; ``engine``: :class:`Engine` (its Willans coefficients and
+    accessory load); ``efficiency``: η_t.
     """
     dt = np.asarray(dt_s, dtype=float)
     mode = np.asarray(engine_mode)

@@ -14,7 +14,13 @@ see that folder's README) a vehicle config is built from the list's columns alon
 - gearbox: ``gearbox.model: generic`` from # of gears, transmission type, N/V and axle ratio;
   a torque converter (open below ``lockup_mps``) for A/SA/CVT/SCV with lock-up ``Y``,
 - idle speed from the number of cylinders, launch speed by clutch or converter
-  (:class:`VehicleConstants`).
+  (:class:`VehicleConstants`);
+- the top gear's N/V checked against the rows of the same gearbox (:func:`top_gear_nv`);
+- 48 V mild hybrids (:func:`is_mild_hybrid`: the list's name or the spec table's engine
+  line) stop the engine at every stop and recover braking energy (W11,
+  :func:`starter_generator_saving_j`);
+- each cycle run with the inertia of the trace the laboratory driver drove (SAE J2951
+  inertia work rating, :func:`driven_inertia_factor`).
 
 Cycles: HWFE is run on HWFET (bundled). The FTP is UDDS with a cold start (bag 1: first
 505 s from a cold engine; bag 2: the rest, stabilised; bag 3: the first 505 s again, hot).
@@ -250,8 +256,8 @@ def starter_generator_saving_j(pt, o, vc=VehicleConstants(), mask=None):
 def mild_hybrid(row):
     """Whether the list names the car a 48 V mild hybrid (column ``mild_hybrid``).
 
-    A belt starter-generator stops the engine at standstill and restarts it; its small
-    recuperation and boost are not modelled (the engine vehicle gets stop-start). The
+    A belt starter-generator stops the engine at standstill and restarts it and recovers
+    braking energy (:func:`starter_generator_saving_j`); its boost is not modelled. The
     spec table names the others (:func:`nodes.validation.engine_specs.mild_hybrid`). A
     12 V starter's stop-start (``engine.stop_start_share`` = ``stop_start_share``) is
     inhibited by battery, climate and warm-up conditions most of a test's stops; the
