@@ -244,3 +244,18 @@ def test_mild_hybrid_recovery_in_the_validation():
     plain = next(r for r in epa.load_rows() if not epa.is_mild_hybrid(r))
     assert epa.predict(plain) == epa.predict(plain, off)
     assert engine_specs.engine_spec(row, table)
+
+
+def test_validate_epa_cli_family_calibration(capsys):
+    import json
+    from nodes.cli.main import main
+    assert main(['validate', 'epa', '--limit', '30', '--no-specs', '--json',
+                 '--family-calibration']) == 0
+    s = json.loads(capsys.readouterr().out)
+    fam = s['family_calibration']
+    assert fam['held_out']['n'] == 15 and fam['all']['n'] == 30
+    assert fam['held_out_sibling']['n'] + fam['held_out_no_sibling']['n'] == 15
+    assert fam['all']['mean_abs'] < s['both']['mean_abs']     # in-sample rows calibrated
+    assert main(['validate', 'epa', '--limit', '30', '--no-specs',
+                 '--family-calibration']) == 0
+    assert 'not specs' in capsys.readouterr().out
