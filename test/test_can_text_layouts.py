@@ -54,8 +54,8 @@ def test_trc_prefix_layouts_equal_python_can(tmp_path, monkeypatch, block_bytes)
 
 
 def test_trc_prefix_layouts_read_every_length_of_a_block(tmp_path):
-    # classic data lines with data (standard and extended identifiers, 1 to 8 bytes, a time
-    # gaining a digit) are read by the prefix layouts; lines without data are left
+    # classic data lines (standard and extended identifiers, 0 to 8 bytes, a time gaining
+    # a digit) are read by the prefix layouts, lines without data too
     messages = _traffic(5, 1500)
     path = write_can_log(tmp_path / 'one.trc', messages)
     text = path.read_bytes().splitlines(True)
@@ -67,9 +67,9 @@ def test_trc_prefix_layouts_read_every_length_of_a_block(tmp_path):
     parts = []
     left = trc._prefix_layouts(lines, 0, state, parts, ok)
     no_data = [i for i, m in enumerate(messages[1100:]) if len(m.data) == 0]
-    # every line with data but those of layouts with too few rows for a matrix
-    assert set(no_data) <= set(left.tolist())
-    assert len(left) - len(no_data) < 2 * fixedcols.MIN_ROWS
+    # every line but those of layouts with too few rows for a matrix
+    assert ok[no_data].sum() > len(no_data) // 2
+    assert len(left) < 2 * fixedcols.MIN_ROWS
     assert len(parts) >= 3                  # 4- and 8-digit standard and extended identifiers
     assert not ok[left].any() and ok.sum() == len(lines) - len(left)
     got = textlog.concat_rows(parts)

@@ -319,19 +319,7 @@ _DATA_LENGTH = np.array([0] + [4 * ((c & -c).bit_length() - 1) for c in range(1,
                         dtype=np.uint8)
 
 
-def _hex_pair_table():
-    """uint16[65536]: two characters (little-endian) -> their byte as two hex digits.
-
-    0x100 where either character is not a hex digit.
-    """
-    digit = ts._HEX.astype(np.uint16)              # the text readers' digit table (255: none)
-    digit[digit > 15] = 0x100
-    pair = np.arange(65536)
-    first, second = digit[pair & 255], digit[pair >> 8]
-    return np.where((first | second) & 0x100, 0x100, first * 16 + second).astype(np.uint16)
-
-
-_HEX_PAIRS = _hex_pair_table()
+_HEX_PAIRS = wc.HEX_PAIRS
 #: Flags of the quads (byte k of the combined flags: quad k) that make a field of nq quads bad.
 _BAD_FLAGS = np.array([0, 0x01, 0x01FF, 0x01FFFF], dtype=np.uint32)
 _PAD_SHIFT = np.array([24, 0, 8, 16], dtype=np.uint32)
@@ -364,40 +352,7 @@ def _template(lines):
 #: Integer digits of a timestamp read by :func:`_fixed` (with its dot and 8 fraction digits,
 #: the 24 bytes from the line start).
 _MAX_INT = 15
-#: Bytes before and after the block in the buffer of :func:`_windows`.
-_BEFORE, _AFTER = 48, 48
-
-
-def _windows(buf):
-    """The block's bytes with zero padding and a gather of ``width`` bytes from any position.
-
-    Returns ``gather(positions, width)`` -> uint64[N, width / 8] (each row the bytes from
-    its position, as little-endian words): one fancy-index gather per call whatever the
-    width, so the fields of a row are read from one window (gathers cost about as much per
-    row for 8 as for 40 bytes).
-    """
-    padded = np.empty(len(buf) + _BEFORE + _AFTER, dtype=np.uint8)
-    padded[:_BEFORE] = 0
-    padded[_BEFORE:_BEFORE + len(buf)] = buf
-    padded[_BEFORE + len(buf):] = 0
-    views = {}
-
-    def gather(pos, width):
-        view = views.get(width)
-        if view is None:
-            view = views[width] = np.ndarray((len(padded) - width + 1,), dtype=f'V{width}',
-                                             buffer=padded, strides=(1,))
-        return view[pos + _BEFORE].view(_U64).reshape(len(pos), width // 8)
-    return gather
-
-
-def _col(mat, byte):
-    """uint64 of the 8 bytes from byte ``byte`` of every row of a window matrix."""
-    if byte % 8 == 0:
-        return mat[:, byte // 8]
-    raw = mat.view(np.uint8)
-    return np.ndarray((len(mat),), dtype='<u8', buffer=raw, offset=byte,
-                      strides=(raw.strides[0],)).astype(_U64)
+_windows, _col = wc.windows, wc.word_at
 
 
 def _fixed(lines, template):

@@ -12,7 +12,8 @@ import io
 
 import numpy as np
 
-from nodes.can import fixedcols
+from nodes.can import fixedcols, swar
+from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
 from nodes.can.textlog import (
@@ -145,6 +146,7 @@ def _group(g, state, ntok_rows=None):
     data, good = g.hex_tokens(fields[d_at:])
     has = (dlc > 0) & ~remote
     ok &= good | ~has
+    ok &= ((ntok if ntok_rows is None else ntok_rows) > 0) | ~has   # no data column
     nbytes = np.where(has, ntok if ntok_rows is None else ntok_rows, 0)
     width = max(8, ntok)
     out = np.zeros((len(m), width), dtype=np.uint8)
@@ -194,6 +196,7 @@ def _tokens(lines, state):
         bus = np.ones(len(count), dtype=np.int64)
     ntok = np.clip(count - d_at, 0, 8)
     has = (dlc > 0) & ~remote
+    ok &= (ntok > 0) | ~has                 # python-can reads a data column that is not there
     data = np.zeros((len(count), 8), dtype=np.uint8)
     for k in range(8):
         use = has & (k < ntok)
@@ -314,15 +317,27 @@ def _prefix_layouts(lines, skip, state, parts, ok):
         if found is None:
             break
         prefix, at = found
-        # line length -> data tokens (0: no classic data line of this prefix)
-        table = np.zeros(at + 3 * _MAX_DATA + 1, dtype=np.int64)
+        # line length -> data tokens (-1: no classic data line of this prefix)
+        table = np.full(at + 3 * _MAX_DATA + 1, -1, dtype=np.int64)
         table[at - 1 + 3 * np.arange(1, _MAX_DATA + 1)] = np.arange(1, _MAX_DATA + 1)
+        table[at] = 0                           # no data: the prefix and its blanks
         ntok = table[np.minimum(length, len(table) - 1)]
-        fits = ntok > 0
+        fits = ntok >= 0
         idx = rows if fits.all() else rows[fits]
         ntok = ntok if len(idx) == len(rows) else ntok[fits]
         if len(idx) < fixedcols.MIN_ROWS:
             break
+        layout = _fixed_layout(prefix, state)
+        if layout is not None:
+            got = _fixed(lines, idx, ntok, layout, state)
+            parts.append(got[0])
+            if len(idx) == len(rows) and got[1].all():          # the whole block
+                ok[rows] = True
+                return rows[:0]
+            ok[idx[got[1]]] = True
+            left = ~ok[rows]
+            rows, length = rows[left], length[left]
+            continue
         width = at + _DATA_WIDTH
         mat = ts.gather(lines.buf, lines.start[idx], width)
         short = np.flatnonzero(ntok < _MAX_DATA)
@@ -354,3 +369,245 @@ def _fill_pairs(mat, rows, begin):
     for b in np.flatnonzero(np.bincount(begin)).tolist():
         sel = rows[begin == b]
         mat[sel, b:] = tail[:width - b]
+
+
+_U64 = np.uint64
+_SPACES = _U64(0x2020202020202020)
+_ZEROS = _U64(0x3030303030303030)
+_HIGH_BITS = _U64(0x8080808080808080)
+#: Fields of a line read by value in :func:`_fixed` (every byte checked by its parse).
+_VALUE_FIELDS = 'OTBIL'
+
+
+class _Layout:
+    """A prefix layout of :func:`_fixed`: field positions and per-word masks of the line.
+
+    ``words`` is the window of a line in 64-bit words (the prefix, then 8 data tokens);
+    ``same[j]`` / ``text[j]`` (uint64[9, words], indexed by the line's data tokens) mark and
+    hold the bytes of word ``j`` that must equal the template (blanks, the dot of the time,
+    the ``-`` of a reserved column, the blanks between data tokens inside the line);
+    ``other[j]`` the high bits of the bytes of columns not read by value (message number,
+    direction...), which must be ASCII from ``'0'`` up (no blank: python-can's split of the
+    line then finds the template's columns).
+    """
+
+    def __init__(self, prefix, spans, state, dot):
+        """Masks of ``prefix`` (the bytes before the data), its column ``spans``, time dot."""
+        c = state.columns
+        at = len(prefix)
+        self.dot = dot
+        self.at, self.width = at, -(-(at + _DATA_WIDTH) // 8) * 8
+        self.words = self.width // 8
+        fixed = np.zeros(self.width, dtype=bool)      # bytes that must equal the template
+        other = np.zeros(self.width, dtype=bool)
+        text = np.zeros(self.width, dtype=np.uint8)
+        text[:at] = np.frombuffer(prefix, dtype=np.uint8)
+        fixed[:at] = True
+        names = {i: name for name, i in c.items()}
+        for i, (a, b) in enumerate(spans):
+            name = names.get(i)
+            if name in _VALUE_FIELDS:
+                fixed[a:b] = False
+                if name == 'O' and dot >= 0:
+                    fixed[dot] = True
+                continue
+            tok = text[a:b]
+            free = (tok >= 48) & (tok < 128)          # constant where the template has '-'
+            fixed[a:b] = ~free
+            other[a:b] = free
+        # data: blanks between the tokens; a line of k tokens has k - 1 of them
+        same = np.zeros((_MAX_DATA + 1, self.width), dtype=bool)
+        same[:] = fixed
+        text[at + 2:at + _DATA_WIDTH:3] = 32
+        for k in range(2, _MAX_DATA + 1):
+            same[k, at + 2:at + 3 * (k - 1):3] = True
+        self.same = np.ascontiguousarray(
+            (same * np.uint8(255)).view(_U64).T)            # [words, 9]
+        self.text = text.view(_U64).copy()
+        self.other = (other * np.uint8(128)).view(_U64).copy()
+        self.low = (other * np.uint8(48)).view(_U64).copy()
+        self.varies = [j for j in range(self.words)
+                       if len(np.unique(self.same[j])) > 1]
+
+
+def _fixed_layout(prefix, state):
+    """:class:`_Layout` of a prefix, or None when its value columns are not plain numbers."""
+    c = state.columns
+    if not _classic_columns(state):
+        return None
+    spans = [m.span() for m in fixedcols._TOKEN.finditer(prefix)]
+    if len(spans) != c['D']:
+        return None
+    (ao, bo), (at_, bt), (ai, bi), (al, bl) = (spans[c[k]] for k in 'OTIL')
+    time_text = prefix[ao:bo]
+    dot = time_text.find(b'.')
+    n_int = dot if dot >= 0 else bo - ao
+    n_frac = bo - ao - n_int - 1 if dot >= 0 else 0
+    if not (time_text.replace(b'.', b'', 1).isdigit() and 1 <= n_int <= 16
+            and n_int + n_frac <= 18):
+        return None
+    if bt - at_ != 2 or not 1 <= bi - ai <= 8 or not 1 <= bl - al <= 2:
+        return None
+    if 'B' in c:
+        ab, bb = spans[c['B']]
+        if not 1 <= bb - ab <= 6:
+            return None
+    layout = _Layout(prefix, spans, state, ao + dot if dot >= 0 else -1)
+    layout.time = (ao, n_int, n_frac)
+    layout.type, layout.ident, layout.dlc = at_, (ai, bi), (al, bl)
+    layout.bus = spans[c['B']] if 'B' in c else None
+    return layout
+
+
+def _windows(buf, start, width):
+    """uint64[N, width / 8]: the ``width`` bytes from each of ``start`` (0 past the buffer).
+
+    One gather from the block's bytes in place; the lines whose window passes the block's
+    end (its last line or two) are gathered from a zero-padded copy of the block's tail.
+    """
+    n, size, words = len(start), len(buf), width // 8
+    if size < width:
+        buf = np.concatenate([buf, np.zeros(width - size, dtype=np.uint8)])
+    view = np.ndarray((len(buf) - width + 1,), dtype=f'V{width}', buffer=buf, strides=(1,))
+    late = np.flatnonzero(start > size - width)
+    if not len(late):
+        return view[start].view(_U64).reshape(n, words)
+    out = view[np.minimum(start, len(buf) - width)].view(_U64).reshape(n, words)
+    base = int(start[late].min())
+    tail = np.zeros(size - base + width, dtype=np.uint8)
+    tail[:size - base] = buf[base:size]
+    tail_view = np.ndarray((size - base + 1,), dtype=f'V{width}', buffer=tail, strides=(1,))
+    out[late] = tail_view[start[late] - base].view(_U64).reshape(len(late), words)
+    return out
+
+
+def _small_number(win, lo, hi):
+    """Decimal number of one or two digits in bytes [lo, hi) of each window -> (int, ok)."""
+    raw = win.view(np.uint8)
+    d = raw[:, lo] - np.uint8(48)
+    ok = d <= 9
+    if hi - lo == 1:
+        return d, ok
+    d2 = raw[:, lo + 1] - np.uint8(48)
+    return d * np.uint8(10) + d2, ok & (d2 <= 9)
+
+
+def _number(win, end, count):
+    """Decimal digits in the ``count`` (1..8) bytes before byte ``end`` -> (uint64, ok)."""
+    if end >= 8:
+        w = wc.word_at(win, end - 8)
+    else:                                   # a field near the line start: shift it up
+        w = win[:, 0] << _U64(8 * (8 - end))
+    if count < 8:
+        low = wc.LOW_BYTES[8 - count]
+        w = (w & ~low) | (_ZEROS & low)
+    return swar.dec_value(w), swar.dec_ok(w)
+
+
+def _fixed(lines, rows, ntok, layout, state):
+    """Lines ``rows`` (``ntok`` data tokens each) of one prefix layout -> (FastRows, ok).
+
+    Each line is one gather of its window (the prefix and 8 data tokens) as 64-bit words: the
+    bytes the template fixes are compared a word at a time (with the blanks between the data
+    tokens inside the line), the other columns checked to be ASCII from ``'0'`` up, and
+    the value columns (time, type, bus, identifier, length) read from words at the
+    template's positions; the data tokens are two hex digits each, read through a pair
+    table. A line that fails any check is not ok (read by the paths after this one).
+    """
+    n = len(rows)
+    win = _windows(lines.buf, lines.start[rows], layout.width)
+    bad = np.zeros(n, dtype=_U64)
+    cols = np.ascontiguousarray(win.T)          # one contiguous row per word
+    tmp = np.empty(n, dtype=_U64)
+    for j in range(layout.words):
+        w = cols[j]
+        same = layout.same[j]
+        if j in layout.varies or same[0]:
+            np.bitwise_xor(w, layout.text[j], out=tmp)
+            tmp &= np.take(same, ntok) if j in layout.varies else same[0]
+            bad |= tmp
+        hi = layout.other[j]
+        if hi:
+            np.bitwise_and(w, hi, out=tmp)
+            bad |= tmp
+            np.bitwise_or(w, hi, out=tmp)
+            tmp -= layout.low[j]
+            tmp &= hi
+            tmp ^= hi
+            bad |= tmp
+    ok = bad == 0
+    # time offset [ms]: integer digits before the dot, fraction after it
+    ao, n_int, n_frac = layout.time
+    int_end = ao + n_int
+    if n_int <= 8:
+        value, good = _number(win, int_end, n_int)
+    else:
+        value, good = _number(win, int_end - 8, n_int - 8)
+        low, good2 = _number(win, int_end, 8)
+        value = value * _U64(10 ** 8) + low
+        good &= good2
+    ok &= good
+    if n_frac:
+        frac, good = _number(win, int_end + 1 + n_frac, n_frac)
+        ok &= good
+        value = value * _U64(10 ** n_frac) + frac
+    if (value[ok] >= _U64(2 ** 53)).any():
+        stamp, good = ts.exact_quotient(value.astype(np.int64), n_frac)
+        ok &= good
+    else:
+        stamp = value.astype(np.float64) / 10.0 ** n_frac
+    kind = wc.word_at(win, layout.type).astype(np.uint16)
+    known = kind == _DT
+    if not known.all():
+        known |= np.isin(kind, _TYPE_CODES)
+    ok &= known
+    remote = kind == _RR
+    ai, bi = layout.ident
+    x = wc.word_at(win, bi - 8)
+    low = wc.LOW_BYTES[8 - (bi - ai)]
+    x = (x & ~low) | (_ZEROS & low)
+    n_pairs = (bi - ai + 1) // 2
+    pairs = np.empty((n_pairs, n), dtype=np.uint16)
+    pairs[...] = x.view(np.uint16).reshape(n, 4)[:, 4 - n_pairs:].T
+    ident = np.take(wc.HEX_PAIRS, pairs[0]).astype(np.uint32)
+    seen = ident.copy()
+    for k in range(1, n_pairs):
+        byte = np.take(wc.HEX_PAIRS, pairs[k])
+        seen |= byte
+        ident = (ident << np.uint32(8)) | byte
+    ok &= (seen & np.uint32(0x100)) == 0
+    al, bl = layout.dlc
+    dlc, good = _small_number(win, al, bl)
+    ok &= good
+    if layout.bus is not None:
+        ab, bb = layout.bus
+        bus, good = _small_number(win, ab, bb) if bb - ab <= 2 else _number(win, bb, bb - ab)
+        ok &= good
+    else:
+        bus = np.ones(n, dtype=_U64)
+    # data: 8 tokens of two hex digits, 3 bytes apart from the prefix's end
+    at = layout.at
+    pairs = np.empty((_MAX_DATA, n), dtype=np.intp)
+    pairs[...] = np.ndarray((_MAX_DATA, n), dtype='<u2', buffer=win, offset=at,
+                            strides=(3, layout.width))
+    byte = np.take(wc.HEX_PAIRS, pairs)                  # [8, N]: 0x100 where not hex
+    ok &= ~((byte > 255) & (_TOKEN_AT < ntok)).any(axis=0)
+    out = np.ascontiguousarray(byte.astype(np.uint8).T)
+    data = out.view(_U64)[:, 0]
+    has = (dlc > 0) & ~remote
+    ok &= (ntok > 0) | ~has                 # python-can reads a data column that is not there
+    nbytes = np.where(has, ntok, 0)
+    data &= np.take(wc.LOW_BYTES, nbytes)
+    ext = np.full(n, bi - ai > 4)
+    dlc_out = np.minimum(nbytes, dlc.astype(np.int64))
+    start = state.start_time
+    if ok.all():
+        return fast_rows(rows, stamp / 1000 + start, ident, ext, dlc_out, out,
+                         is_remote=remote, channel=int_channels(bus)), ok
+    idx = np.flatnonzero(ok)
+    return fast_rows(rows[idx], stamp[idx] / 1000 + start, ident[idx], ext[idx], dlc_out[idx],
+                     out[idx], is_remote=remote[idx], channel=int_channels(bus[idx])), ok
+
+
+#: Index of each data token (a column: tokens from a line's count on are not its own).
+_TOKEN_AT = np.arange(_MAX_DATA)[:, None]

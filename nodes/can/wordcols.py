@@ -10,6 +10,7 @@ how many layouts (field widths) its lines have.
 import numpy as np
 
 from nodes.can import fixedcols, swar
+from nodes.can import textscan as ts
 from nodes.can.textscan import exact_quotient
 
 _U64 = np.uint64
@@ -117,3 +118,54 @@ def decimal(buf, words, start, end, ok):
         out, good = exact_quotient(value.astype(np.int64), frac_w)
         return out, ok & good
     return value.astype(np.float64) / 10.0 ** frac_w, ok
+
+
+def hex_pair_table():
+    """uint16[65536]: two characters (little-endian) -> their byte as two hex digits.
+
+    0x100 where either character is not a hex digit.
+    """
+    digit = ts._HEX.astype(np.uint16)              # the text readers' digit table (255: none)
+    digit[digit > 15] = 0x100
+    pair = np.arange(65536)
+    first, second = digit[pair & 255], digit[pair >> 8]
+    return np.where((first | second) & 0x100, 0x100, first * 16 + second).astype(np.uint16)
+
+
+HEX_PAIRS = hex_pair_table()
+
+
+#: Bytes before and after the block in the buffer of :func:`windows`.
+_BEFORE, _AFTER = 48, 48
+
+
+def windows(buf, after=_AFTER):
+    """The block's bytes with zero padding and a gather of ``width`` bytes from any position.
+
+    Returns ``gather(positions, width)`` -> uint64[N, width / 8] (each row the bytes from
+    its position, as little-endian words): one fancy-index gather per call whatever the
+    width, so the fields of a row are read from one window (gathers cost about as much per
+    row for 8 as for 40 bytes). Positions from ``-48`` to ``len(buf) + after - width``.
+    """
+    padded = np.empty(len(buf) + _BEFORE + after, dtype=np.uint8)
+    padded[:_BEFORE] = 0
+    padded[_BEFORE:_BEFORE + len(buf)] = buf
+    padded[_BEFORE + len(buf):] = 0
+    views = {}
+
+    def gather(pos, width):
+        view = views.get(width)
+        if view is None:
+            view = views[width] = np.ndarray((len(padded) - width + 1,), dtype=f'V{width}',
+                                             buffer=padded, strides=(1,))
+        return view[pos + _BEFORE].view(_U64).reshape(len(pos), width // 8)
+    return gather
+
+
+def word_at(mat, byte):
+    """uint64 of the 8 bytes from byte ``byte`` of every row of a window matrix."""
+    if byte % 8 == 0:
+        return mat[:, byte // 8]
+    raw = mat.view(np.uint8)
+    return np.ndarray((len(mat),), dtype='<u8', buffer=raw, offset=byte,
+                      strides=(raw.strides[0],)).astype(_U64)
