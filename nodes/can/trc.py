@@ -427,7 +427,7 @@ class _Layout:
         self.other = (other * np.uint8(128)).view(_U64).copy()
         self.low = (other * np.uint8(48)).view(_U64).copy()
         self.varies = [j for j in range(self.words)
-                       if len(np.unique(self.same[j])) > 1]
+                       if (self.same[j] != self.same[j][0]).any()]
 
 
 def _fixed_layout(prefix, state):
