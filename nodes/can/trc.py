@@ -12,7 +12,7 @@ import io
 
 import numpy as np
 
-from nodes.can import fixedcols, swar
+from nodes.can import fixedcols
 from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
@@ -459,51 +459,6 @@ def _fixed_layout(prefix, state):
     return layout
 
 
-def _windows(buf, start, width):
-    """uint64[N, width / 8]: the ``width`` bytes from each of ``start`` (0 past the buffer).
-
-    One gather from the block's bytes in place; the lines whose window passes the block's
-    end (its last line or two) are gathered from a zero-padded copy of the block's tail.
-    """
-    n, size, words = len(start), len(buf), width // 8
-    if size < width:
-        buf = np.concatenate([buf, np.zeros(width - size, dtype=np.uint8)])
-    view = np.ndarray((len(buf) - width + 1,), dtype=f'V{width}', buffer=buf, strides=(1,))
-    late = np.flatnonzero(start > size - width)
-    if not len(late):
-        return view[start].view(_U64).reshape(n, words)
-    out = view[np.minimum(start, len(buf) - width)].view(_U64).reshape(n, words)
-    base = int(start[late].min())
-    tail = np.zeros(size - base + width, dtype=np.uint8)
-    tail[:size - base] = buf[base:size]
-    tail_view = np.ndarray((size - base + 1,), dtype=f'V{width}', buffer=tail, strides=(1,))
-    out[late] = tail_view[start[late] - base].view(_U64).reshape(len(late), words)
-    return out
-
-
-def _small_number(win, lo, hi):
-    """Decimal number of one or two digits in bytes [lo, hi) of each window -> (int, ok)."""
-    raw = win.view(np.uint8)
-    d = raw[:, lo] - np.uint8(48)
-    ok = d <= 9
-    if hi - lo == 1:
-        return d, ok
-    d2 = raw[:, lo + 1] - np.uint8(48)
-    return d * np.uint8(10) + d2, ok & (d2 <= 9)
-
-
-def _number(win, end, count):
-    """Decimal digits in the ``count`` (1..8) bytes before byte ``end`` -> (uint64, ok)."""
-    if end >= 8:
-        w = wc.word_at(win, end - 8)
-    else:                                   # a field near the line start: shift it up
-        w = win[:, 0] << _U64(8 * (8 - end))
-    if count < 8:
-        low = wc.LOW_BYTES[8 - count]
-        w = (w & ~low) | (_ZEROS & low)
-    return swar.dec_value(w), swar.dec_ok(w)
-
-
 def _fixed(lines, rows, ntok, layout, state):
     """Lines ``rows`` (``ntok`` data tokens each) of one prefix layout -> (FastRows, ok).
 
@@ -515,7 +470,7 @@ def _fixed(lines, rows, ntok, layout, state):
     table. A line that fails any check is not ok (read by the paths after this one).
     """
     n = len(rows)
-    win = _windows(lines.buf, lines.start[rows], layout.width)
+    win = wc.line_windows(lines.buf, lines.start[rows], layout.width)
     bad = np.zeros(n, dtype=_U64)
     cols = np.ascontiguousarray(win.T)          # one contiguous row per word
     tmp = np.empty(n, dtype=_U64)
@@ -540,15 +495,15 @@ def _fixed(lines, rows, ntok, layout, state):
     ao, n_int, n_frac = layout.time
     int_end = ao + n_int
     if n_int <= 8:
-        value, good = _number(win, int_end, n_int)
+        value, good = wc.window_number(win, int_end, n_int)
     else:
-        value, good = _number(win, int_end - 8, n_int - 8)
-        low, good2 = _number(win, int_end, 8)
+        value, good = wc.window_number(win, int_end - 8, n_int - 8)
+        low, good2 = wc.window_number(win, int_end, 8)
         value = value * _U64(10 ** 8) + low
         good &= good2
     ok &= good
     if n_frac:
-        frac, good = _number(win, int_end + 1 + n_frac, n_frac)
+        frac, good = wc.window_number(win, int_end + 1 + n_frac, n_frac)
         ok &= good
         value = value * _U64(10 ** n_frac) + frac
     if (value[ok] >= _U64(2 ** 53)).any():
@@ -577,11 +532,12 @@ def _fixed(lines, rows, ntok, layout, state):
         ident = (ident << np.uint32(8)) | byte
     ok &= (seen & np.uint32(0x100)) == 0
     al, bl = layout.dlc
-    dlc, good = _small_number(win, al, bl)
+    dlc, good = wc.small_number(win, al, bl)
     ok &= good
     if layout.bus is not None:
         ab, bb = layout.bus
-        bus, good = _small_number(win, ab, bb) if bb - ab <= 2 else _number(win, bb, bb - ab)
+        bus, good = wc.small_number(win, ab, bb) if bb - ab <= 2 \
+            else wc.window_number(win, bb, bb - ab)
         ok &= good
     else:
         bus = np.ones(n, dtype=_U64)

@@ -169,3 +169,48 @@ def word_at(mat, byte):
     raw = mat.view(np.uint8)
     return np.ndarray((len(mat),), dtype='<u8', buffer=raw, offset=byte,
                       strides=(raw.strides[0],)).astype(_U64)
+
+
+def line_windows(buf, start, width):
+    """uint64[N, width / 8]: the ``width`` bytes from each of ``start`` (0 past the buffer).
+
+    One gather from the block's bytes in place; the lines whose window passes the block's
+    end (its last line or two) are gathered from a zero-padded copy of the block's tail.
+    """
+    n, size, words = len(start), len(buf), width // 8
+    if size < width:
+        buf = np.concatenate([buf, np.zeros(width - size, dtype=np.uint8)])
+    view = np.ndarray((len(buf) - width + 1,), dtype=f'V{width}', buffer=buf, strides=(1,))
+    late = np.flatnonzero(start > size - width)
+    if not len(late):
+        return view[start].view(_U64).reshape(n, words)
+    out = view[np.minimum(start, len(buf) - width)].view(_U64).reshape(n, words)
+    base = int(start[late].min())
+    tail = np.zeros(size - base + width, dtype=np.uint8)
+    tail[:size - base] = buf[base:size]
+    tail_view = np.ndarray((size - base + 1,), dtype=f'V{width}', buffer=tail, strides=(1,))
+    out[late] = tail_view[start[late] - base].view(_U64).reshape(len(late), words)
+    return out
+
+
+def small_number(win, lo, hi):
+    """Decimal number of one or two digits in bytes [lo, hi) of each window -> (int, ok)."""
+    raw = win.view(np.uint8)
+    d = raw[:, lo] - np.uint8(48)
+    ok = d <= 9
+    if hi - lo == 1:
+        return d, ok
+    d2 = raw[:, lo + 1] - np.uint8(48)
+    return d * np.uint8(10) + d2, ok & (d2 <= 9)
+
+
+def window_number(win, end, count):
+    """Decimal digits in the ``count`` (1..8) bytes before byte ``end`` -> (uint64, ok)."""
+    if end >= 8:
+        w = word_at(win, end - 8)
+    else:                                   # a field near the line start: shift it up
+        w = win[:, 0] << _U64(8 * (8 - end))
+    if count < 8:
+        low = LOW_BYTES[8 - count]
+        w = (w & ~low) | (_ZEROS & low)
+    return swar.dec_value(w), swar.dec_ok(w)
