@@ -25,6 +25,7 @@ import re
 import numpy as np
 
 from nodes.can import fixedcols
+from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
 from nodes.can.textlog import (
@@ -194,6 +195,161 @@ def _tokens(lines):
 
 
 def _fast(lines):
+    """numpy parse of the ``-l`` lines: the block's layouts at fixed offsets, then the rest.
+
+    The lines of the layout of the block's last line (and of the last line left, for up to
+    :data:`FIXED_LAYOUTS` layouts: standard and extended identifiers) are read by
+    :func:`_fixed`; the lines left go to :func:`_by_layouts`.
+    """
+    ok = np.zeros(len(lines), dtype=bool)
+    parts = []
+    rows = np.arange(len(lines))
+    length = lines.end - lines.start
+    for _ in range(FIXED_LAYOUTS):
+        if len(rows) < fixedcols.MIN_ROWS:
+            break
+        layout = _fixed_layout(lines, rows)
+        if layout is None:
+            break
+        # line length -> data bytes (-1: not a line of this layout)
+        ntok = layout.table[np.minimum(length[rows], len(layout.table) - 1)]
+        fits = ntok >= 0
+        idx, ntok = (rows, ntok) if fits.all() else (rows[fits], ntok[fits])
+        if len(idx) < fixedcols.MIN_ROWS:
+            break
+        got, good = _fixed(lines, idx, ntok, layout)
+        parts.append(got)
+        if len(idx) == len(rows) and good.all():
+            return got, np.ones(len(lines), dtype=bool)
+        ok[idx[good]] = True
+        rows = rows[~ok[rows]]
+    if len(rows):
+        add_leftover_rows(parts, ok, lines, rows, _by_layouts)
+    return concat_rows(parts), ok
+
+
+#: Layouts read at fixed offsets per block by :func:`_fast`.
+FIXED_LAYOUTS = 4
+#: A plain ``-l`` line (time digits that fit 18 decimal digits, identifier, data, trailer).
+_PLAIN = re.compile(rb'\((\d{1,10})\.(\d{1,8})\) (\S+) ([0-9A-Fa-f]{1,8})#([0-9A-Fa-f]*)'
+                    rb'( [RT])?')
+_U64 = np.uint64
+
+
+class _Layout:
+    """A ``(ts) iface ID#DATA [R|T]`` layout: the prefix up to the data, its fixed bytes."""
+
+    def __init__(self, text, match):
+        """Masks of the template line ``text`` (its :data:`_PLAIN` ``match``)."""
+        self.at = match.start(5)
+        self.suffix = match.group(6) or b''
+        self.width = -(-(self.at + 2 * _MAX_BYTES) // 8) * 8
+        fixed = np.zeros(self.width, dtype=bool)
+        fixed[:self.at] = True
+        for g in (1, 2, 4):                      # the time digits and the identifier: values
+            fixed[match.start(g):match.end(g)] = False
+        raw = np.zeros(self.width, dtype=np.uint8)
+        raw[:self.at] = np.frombuffer(text[:self.at], dtype=np.uint8)
+        self.text = raw.view(_U64)
+        self.same = (fixed * np.uint8(255)).view(_U64)
+        self.int_digits = (match.end(1), match.end(1) - match.start(1))
+        self.frac_digits = (match.end(2), match.end(2) - match.start(2))
+        self.ident = match.span(4)
+        self.channel = _channel(match.group(3).decode('utf-8', 'replace'))
+        self.table = np.full(self.at + 2 * _MAX_BYTES + len(self.suffix) + 1, -1,
+                             dtype=np.int64)
+        self.table[self.at + len(self.suffix) + 2 * np.arange(_MAX_BYTES + 1)] = \
+            np.arange(_MAX_BYTES + 1)
+
+
+_MAX_BYTES = 8
+
+
+def _fixed_layout(lines, rows):
+    """:class:`_Layout` of the last of ``rows`` that is a plain ``-l`` line (of the last 16)."""
+    for i in rows[::-1][:16].tolist():
+        text = bytes(lines.buf[lines.start[i]:lines.end[i]])
+        match = _PLAIN.fullmatch(text)
+        if match and len(match.group(5)) <= 2 * _MAX_BYTES and len(match.group(5)) % 2 == 0:
+            return _Layout(text, match)
+    return None
+
+
+def _fixed(lines, rows, nbytes, layout):
+    """Lines ``rows`` (``nbytes`` data bytes each) of one layout -> (FastRows, ok).
+
+    Each line is one gather of its window as 64-bit words: the bytes the template fixes
+    (parentheses, dot, blanks, interface, ``#``) compared a word at a time, the time and the
+    identifier read from words at the template's positions, the data bytes (two hex digits
+    each, from the ``#`` on) through a pair table, the trailer (`` R``/`` T``) compared at
+    the line end. A line that fails any check is not ok (read by the paths after this one).
+    """
+    n = len(rows)
+    win = wc.line_windows(lines.buf, lines.start[rows], layout.width)
+    cols = np.ascontiguousarray(win.T)
+    bad = np.zeros(n, dtype=_U64)
+    tmp = np.empty(n, dtype=_U64)
+    for j in range(layout.width // 8):
+        if layout.same[j]:
+            np.bitwise_xor(cols[j], layout.text[j], out=tmp)
+            tmp &= layout.same[j]
+            bad |= tmp
+    ok = bad == 0
+    for k, byte in enumerate(layout.suffix):
+        ok &= lines.buf[lines.end[rows] - len(layout.suffix) + k] == byte
+    end, count = layout.int_digits
+    if count <= 8:
+        value, good = wc.window_number(win, end, count)
+    else:
+        value, good = wc.window_number(win, end - 8, count - 8)
+        low, good2 = wc.window_number(win, end, 8)
+        value = value * _U64(10 ** 8) + low
+        good &= good2
+    ok &= good
+    end, n_frac = layout.frac_digits
+    frac, good = wc.window_number(win, end, n_frac)
+    ok &= good
+    value = value * _U64(10 ** n_frac) + frac
+    if (value[ok] >= _U64(2 ** 53)).any():
+        stamp, good = ts.exact_quotient(value.astype(np.int64), n_frac)
+        ok &= good
+    else:
+        stamp = value.astype(np.float64) / 10.0 ** n_frac
+    ai, bi = layout.ident
+    x = wc.word_at(win, bi - 8)
+    low = wc.LOW_BYTES[8 - (bi - ai)]
+    x = (x & ~low) | (_U64(0x3030303030303030) & low)
+    n_pairs = (bi - ai + 1) // 2
+    pairs = np.empty((n_pairs, n), dtype=np.intp)
+    pairs[...] = x.view(np.uint16).reshape(n, 4)[:, 4 - n_pairs:].T
+    ident = np.take(wc.HEX_PAIRS, pairs[0]).astype(np.uint32)
+    seen = ident.copy()
+    for k in range(1, n_pairs):
+        byte = np.take(wc.HEX_PAIRS, pairs[k])
+        seen |= byte
+        ident = (ident << np.uint32(8)) | byte
+    ok &= (seen & np.uint32(0x100)) == 0
+    pairs = np.empty((_MAX_BYTES, n), dtype=np.intp)
+    pairs[...] = np.ndarray((_MAX_BYTES, n), dtype='<u2', buffer=win, offset=layout.at,
+                            strides=(2, layout.width))
+    byte = np.take(wc.HEX_PAIRS, pairs)                  # [8, N]: 0x100 where not hex
+    ok &= ~((byte > 255) & (_BYTE_AT < nbytes)).any(axis=0)
+    out = np.ascontiguousarray(byte.astype(np.uint8).T)
+    out.view(_U64)[:, 0] &= np.take(wc.LOW_BYTES, nbytes)
+    chan = np.empty(n, dtype=object)
+    chan.fill(layout.channel)
+    ext = np.full(n, bi - ai > 3)
+    if ok.all():
+        return _rows(rows, stamp, ident, ext, nbytes, out, chan), ok
+    idx = np.flatnonzero(ok)
+    return _rows(rows[idx], stamp[idx], ident[idx], ext[idx], nbytes[idx], out[idx],
+                 chan[idx]), ok
+
+
+_BYTE_AT = np.arange(_MAX_BYTES)[:, None]
+
+
+def _by_layouts(lines):
     """numpy parse of the ``-l`` lines: fixed-column layouts, then tokens for the rest."""
     parts, ok = [], np.zeros(len(lines), dtype=bool)
     groups, rest = fixedcols.groups(lines)
@@ -209,7 +365,10 @@ def _fast(lines):
     if len(rest):
         rest = np.sort(rest)
         add_leftover_rows(parts, ok, lines, rest, _tokens)
-    return concat_rows(parts), ok
+    rows = concat_rows(parts)
+    if rows is None:
+        rows = fast_rows(np.zeros(0, np.int64), [], [], [], [], np.zeros((0, 8), np.uint8))
+    return rows, ok
 
 
 def read_blocks(data, report):
