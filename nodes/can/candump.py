@@ -218,9 +218,9 @@ def _fast(lines):
         if len(idx) < fixedcols.MIN_ROWS:
             break
         got, good = _fixed(lines, idx, ntok, layout)
+        if not parts and len(idx) == len(lines) and good.all():
+            return got, np.ones(len(lines), dtype=bool)         # the whole block
         parts.append(got)
-        if len(idx) == len(rows) and good.all():
-            return got, np.ones(len(lines), dtype=bool)
         ok[idx[good]] = True
         rows = rows[~ok[rows]]
     if len(rows):
