@@ -372,62 +372,19 @@ def _fill_pairs(mat, rows, begin):
 
 
 _U64 = np.uint64
-_SPACES = _U64(0x2020202020202020)
 _ZEROS = _U64(0x3030303030303030)
-_HIGH_BITS = _U64(0x8080808080808080)
 #: Fields of a line read by value in :func:`_fixed` (every byte checked by its parse).
 _VALUE_FIELDS = 'OTBIL'
 
 
-class _Layout:
-    """A prefix layout of :func:`_fixed`: field positions and per-word masks of the line.
-
-    ``words`` is the window of a line in 64-bit words (the prefix, then 8 data tokens);
-    ``same[j]`` / ``text[j]`` (uint64[9, words], indexed by the line's data tokens) mark and
-    hold the bytes of word ``j`` that must equal the template (blanks, the dot of the time,
-    the ``-`` of a reserved column, the blanks between data tokens inside the line);
-    ``other[j]`` the high bits of the bytes of columns not read by value (message number,
-    direction...), which must be ASCII from ``'0'`` up (no blank: python-can's split of the
-    line then finds the template's columns).
-    """
+class _Layout(wc.TokenTemplate):
+    """A prefix layout of :func:`_fixed`: the template checks and the value columns."""
 
     def __init__(self, prefix, spans, state, dot):
-        """Masks of ``prefix`` (the bytes before the data), its column ``spans``, time dot."""
-        c = state.columns
-        at = len(prefix)
-        self.dot = dot
-        self.at, self.width = at, -(-(at + _DATA_WIDTH) // 8) * 8
-        self.words = self.width // 8
-        fixed = np.zeros(self.width, dtype=bool)      # bytes that must equal the template
-        other = np.zeros(self.width, dtype=bool)
-        text = np.zeros(self.width, dtype=np.uint8)
-        text[:at] = np.frombuffer(prefix, dtype=np.uint8)
-        fixed[:at] = True
-        names = {i: name for name, i in c.items()}
-        for i, (a, b) in enumerate(spans):
-            name = names.get(i)
-            if name in _VALUE_FIELDS:
-                fixed[a:b] = False
-                if name == 'O' and dot >= 0:
-                    fixed[dot] = True
-                continue
-            tok = text[a:b]
-            free = (tok >= 48) & (tok < 128)          # constant where the template has '-'
-            fixed[a:b] = ~free
-            other[a:b] = free
-        # data: blanks between the tokens; a line of k tokens has k - 1 of them
-        same = np.zeros((_MAX_DATA + 1, self.width), dtype=bool)
-        same[:] = fixed
-        text[at + 2:at + _DATA_WIDTH:3] = 32
-        for k in range(2, _MAX_DATA + 1):
-            same[k, at + 2:at + 3 * (k - 1):3] = True
-        self.same = np.ascontiguousarray(
-            (same * np.uint8(255)).view(_U64).T)            # [words, 9]
-        self.text = text.view(_U64).copy()
-        self.other = (other * np.uint8(128)).view(_U64).copy()
-        self.low = (other * np.uint8(48)).view(_U64).copy()
-        self.varies = [j for j in range(self.words)
-                       if (self.same[j] != self.same[j][0]).any()]
+        """Checks of ``prefix`` (the bytes before the data), its ``spans``, the time's dot."""
+        names = {i: name for name, i in state.columns.items()}
+        values = [i for i in range(len(spans)) if names.get(i) in _VALUE_FIELDS]
+        super().__init__(prefix, spans, values, [dot] if dot >= 0 else [])
 
 
 def _fixed_layout(prefix, state):
@@ -471,25 +428,7 @@ def _fixed(lines, rows, ntok, layout, state):
     """
     n = len(rows)
     win = wc.line_windows(lines.buf, lines.start[rows], layout.width)
-    bad = np.zeros(n, dtype=_U64)
-    cols = np.ascontiguousarray(win.T)          # one contiguous row per word
-    tmp = np.empty(n, dtype=_U64)
-    for j in range(layout.words):
-        w = cols[j]
-        same = layout.same[j]
-        if j in layout.varies or same[0]:
-            np.bitwise_xor(w, layout.text[j], out=tmp)
-            tmp &= np.take(same, ntok) if j in layout.varies else same[0]
-            bad |= tmp
-        hi = layout.other[j]
-        if hi:
-            np.bitwise_and(w, hi, out=tmp)
-            bad |= tmp
-            np.bitwise_or(w, hi, out=tmp)
-            tmp -= layout.low[j]
-            tmp &= hi
-            tmp ^= hi
-            bad |= tmp
+    bad = layout.bad(win, ntok)
     ok = bad == 0
     # time offset [ms]: integer digits before the dot, fraction after it
     ao, n_int, n_frac = layout.time
@@ -542,13 +481,8 @@ def _fixed(lines, rows, ntok, layout, state):
     else:
         bus = np.ones(n, dtype=_U64)
     # data: 8 tokens of two hex digits, 3 bytes apart from the prefix's end
-    at = layout.at
-    pairs = np.empty((_MAX_DATA, n), dtype=np.intp)
-    pairs[...] = np.ndarray((_MAX_DATA, n), dtype='<u2', buffer=win, offset=at,
-                            strides=(3, layout.width))
-    byte = np.take(wc.HEX_PAIRS, pairs)                  # [8, N]: 0x100 where not hex
-    ok &= ~((byte > 255) & (_TOKEN_AT < ntok)).any(axis=0)
-    out = np.ascontiguousarray(byte.astype(np.uint8).T)
+    out, good = layout.data(win, ntok)
+    ok &= good
     data = out.view(_U64)[:, 0]
     has = (dlc > 0) & ~remote
     ok &= (ntok > 0) | ~has                 # python-can reads a data column that is not there
@@ -563,7 +497,3 @@ def _fixed(lines, rows, ntok, layout, state):
     idx = np.flatnonzero(ok)
     return fast_rows(rows[idx], stamp[idx] / 1000 + start, ident[idx], ext[idx], dlc_out[idx],
                      out[idx], is_remote=remote[idx], channel=int_channels(bus[idx])), ok
-
-
-#: Index of each data token (a column: tokens from a line's count on are not its own).
-_TOKEN_AT = np.arange(_MAX_DATA)[:, None]

@@ -214,3 +214,100 @@ def window_number(win, end, count):
         low = LOW_BYTES[8 - count]
         w = (w & ~low) | (_ZEROS & low)
     return swar.dec_value(w), swar.dec_ok(w)
+
+
+#: Data tokens of a classic frame and the width of 8 tokens of two hex digits one blank apart.
+MAX_TOKENS = 8
+TOKENS_WIDTH = 3 * MAX_TOKENS - 1
+
+
+class TokenTemplate:
+    """Checks of a line layout: a prefix of blank-separated columns, then hex data tokens.
+
+    The window of a line is its prefix and 8 data tokens in 64-bit words (``width`` bytes,
+    ``words`` words). ``same[j]`` / ``text[j]`` (``same``: uint64[words, 9], by the line's
+    count of data tokens) mark and hold the bytes of word ``j`` that must equal the template:
+    the blanks and punctuation of the prefix, the ``keep`` bytes inside value columns (a
+    dot), the bytes of the columns not read by value that are not ASCII letters or digits (a
+    ``-``), and the blanks between the data tokens inside the line. ``other[j]`` holds the
+    high bits of the bytes of the other columns not read by value, which must be ASCII from
+    ``'0'`` up (no blank: a split of the line at its blanks then finds the template's
+    columns). The value columns (``values``: indices into ``spans``) are checked by whoever
+    reads them.
+    """
+
+    def __init__(self, prefix, spans, values, keep=()):
+        """Masks of ``prefix``, its column ``spans``, the ``values`` columns, ``keep`` bytes."""
+        at = len(prefix)
+        self.at, self.width = at, -(-(at + TOKENS_WIDTH) // 8) * 8
+        self.words = self.width // 8
+        fixed = np.zeros(self.width, dtype=bool)      # bytes that must equal the template
+        other = np.zeros(self.width, dtype=bool)
+        text = np.zeros(self.width, dtype=np.uint8)
+        text[:at] = np.frombuffer(prefix, dtype=np.uint8)
+        fixed[:at] = True
+        for i, (a, b) in enumerate(spans):
+            if i in values:
+                fixed[a:b] = False
+                continue
+            tok = text[a:b]
+            free = (tok >= 48) & (tok < 128)          # constant where the template has '-'
+            fixed[a:b] = ~free
+            other[a:b] = free
+        fixed[list(keep)] = True
+        # data: blanks between the tokens; a line of k tokens has k - 1 of them
+        same = np.zeros((MAX_TOKENS + 1, self.width), dtype=bool)
+        same[:] = fixed
+        text[at + 2:at + TOKENS_WIDTH:3] = 32
+        for k in range(2, MAX_TOKENS + 1):
+            same[k, at + 2:at + 3 * (k - 1):3] = True
+        self.same = np.ascontiguousarray(
+            (same * np.uint8(255)).view(_U64).T)            # [words, 9]
+        self.text = text.view(_U64).copy()
+        self.other = (other * np.uint8(128)).view(_U64).copy()
+        self.low = (other * np.uint8(48)).view(_U64).copy()
+        self.varies = [j for j in range(self.words)
+                       if (self.same[j] != self.same[j][0]).any()]
+
+    def bad(self, win, ntok):
+        """uint64 per line, 0 where window ``win`` (``ntok`` data tokens) fits the template.
+
+        The words are transposed once so that every check runs over contiguous rows.
+        """
+        n = len(win)
+        bad = np.zeros(n, dtype=_U64)
+        cols = np.ascontiguousarray(win.T)          # one contiguous row per word
+        tmp = np.empty(n, dtype=_U64)
+        for j in range(self.words):
+            w = cols[j]
+            same = self.same[j]
+            if j in self.varies or same[0]:
+                np.bitwise_xor(w, self.text[j], out=tmp)
+                tmp &= np.take(same, ntok) if j in self.varies else same[0]
+                bad |= tmp
+            hi = self.other[j]
+            if hi:
+                np.bitwise_and(w, hi, out=tmp)
+                bad |= tmp
+                np.bitwise_or(w, hi, out=tmp)
+                tmp -= self.low[j]
+                tmp &= hi
+                tmp ^= hi
+                bad |= tmp
+        return bad
+
+    def data(self, win, ntok):
+        """The 8 data tokens of each window -> (uint8[N, 8] bytes, ok where the ``ntok`` are hex).
+
+        Each token's two hex digits are one lookup in :data:`HEX_PAIRS`.
+        """
+        n = len(win)
+        pairs = np.empty((MAX_TOKENS, n), dtype=np.intp)
+        pairs[...] = np.ndarray((MAX_TOKENS, n), dtype='<u2', buffer=win, offset=self.at,
+                                strides=(3, self.width))
+        byte = np.take(HEX_PAIRS, pairs)                  # [8, N]: 0x100 where not hex
+        ok = ~((byte > 255) & (_TOKEN_AT < ntok)).any(axis=0)
+        return np.ascontiguousarray(byte.astype(np.uint8).T), ok
+
+
+_TOKEN_AT = np.arange(MAX_TOKENS)[:, None]
