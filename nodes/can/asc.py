@@ -13,6 +13,7 @@ import re
 import numpy as np
 
 from nodes.can import fixedcols
+from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.textlog import (
     add_leftover_rows, concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
@@ -174,6 +175,157 @@ def _group(g):
 
 
 def _fast(lines, skip_before):
+    """numpy parse of classic data lines: the block's layouts at fixed offsets, then the rest.
+
+    The lines of the layout of the block's last data line (then of the last line left: the
+    other identifier width, a time one digit longer; up to :data:`FIXED_LAYOUTS`) are read by
+    :func:`_fixed`; the lines left go to :func:`_by_layouts`. Lines before ``skip_before``
+    (the header) are not read.
+    """
+    ok = np.zeros(len(lines), dtype=bool)
+    parts = []
+    rows = np.arange(max(skip_before, 0), len(lines))
+    length = lines.end - lines.start
+    for _ in range(FIXED_LAYOUTS):
+        if len(rows) < fixedcols.MIN_ROWS:
+            break
+        layout = _fixed_layout(lines, rows)
+        if layout is None:
+            break
+        ntok = layout.table[np.minimum(length[rows], len(layout.table) - 1)]
+        fits = ntok >= 0
+        idx, ntok = (rows, ntok) if fits.all() else (rows[fits], ntok[fits])
+        if len(idx) < fixedcols.MIN_ROWS:
+            break
+        got, good = _fixed(lines, idx, ntok, layout)
+        if not parts and len(idx) == len(lines) and good.all():
+            return got, np.ones(len(lines), dtype=bool)         # the whole block
+        parts.append(got)
+        ok[idx[good]] = True
+        rows = rows[~ok[rows]]
+    if len(rows):
+        add_leftover_rows(parts, ok, lines, rows, lambda sub: _by_layouts(sub, 0))
+    return concat_rows(parts), ok
+
+
+#: Layouts read at fixed offsets per block by :func:`_fast`.
+FIXED_LAYOUTS = 8
+_U64 = np.uint64
+
+
+class _Layout(wc.TokenTemplate):
+    """A classic data line layout: template checks, value columns, length -> data tokens."""
+
+    def __init__(self, prefix, spans):
+        """Checks of ``prefix`` (the bytes before the data) and its 6 column ``spans``."""
+        (a0, b0), _, _, _, (a4, b4), _ = spans
+        dot = prefix.find(b'.', a0, b0)
+        super().__init__(prefix, spans, (0, 1, 2, 3, 5), [dot] + list(range(a4, b4)))
+        self.time = (a0, dot, b0)
+        self.channel, self.ident, self.dir, self.dlc = spans[1], spans[2], spans[3], spans[5]
+        at = len(prefix)
+        self.table = np.full(at + 3 * _MAX_DATA + 1, -1, dtype=np.int64)
+        self.table[at - 1 + 3 * np.arange(1, _MAX_DATA + 1)] = np.arange(1, _MAX_DATA + 1)
+        self.table[at] = 0
+
+
+def _fixed_layout(lines, rows):
+    """:class:`_Layout` of the last of ``rows`` that is a plain classic data line, or None.
+
+    A plain line: 6 columns (time ``D.F``, channel, identifier with or without ``x``,
+    ``Rx``/``Tx``, ``d``, a one-digit length), then 1 to 8 data tokens of two hex digits one
+    blank apart up to the line end (of the last 64 rows).
+    """
+    for i in rows[::-1][:64].tolist():
+        text = bytes(lines.buf[lines.start[i]:lines.end[i]])
+        spans = [m.span() for m in fixedcols._TOKEN.finditer(text)]
+        k = len(spans) - 6
+        if not 1 <= k <= _MAX_DATA:
+            continue
+        at = spans[6][0]
+        if any(spans[6 + j] != (at + 3 * j, at + 3 * j + 2) for j in range(k)) \
+                or len(text) != at + 3 * k - 1:
+            continue
+        (a0, b0), (a1, b1), (a2, b2), (a3, b3), (a4, b4), (a5, b5) = spans[:6]
+        time = text[a0:b0]
+        dot = time.find(b'.')
+        if not (0 < dot < len(time) - 1 and time.replace(b'.', b'', 1).isdigit()
+                and len(time) - 1 <= 18 and dot <= 16 and len(time) - dot - 1 <= 8):
+            continue
+        if not (text[a1:b1].isdigit() and b1 - a1 <= 6 and 1 <= b2 - a2 <= 9
+                and b3 - a3 == 2 and text[a4:b4] == b'd' and b5 - a5 == 1):
+            continue
+        if b2 - a2 == 9 and text[b2 - 1:b2] not in b'xX':
+            continue
+        return _Layout(text[:at], spans[:6])
+    return None
+
+
+def _fixed(lines, rows, ntok, layout):
+    """Lines ``rows`` (``ntok`` data tokens each) of one layout -> (FastRows, ok).
+
+    As the TRC reader's fixed path: one window gather per line, the template's bytes
+    compared a word at a time, the time, channel, identifier (``x``: extended), direction
+    and length read from words at the layout's positions, the data tokens through the hex
+    pair table; python-can reads ``min(length, 8, tokens)`` data bytes. A line that fails
+    any check is not ok (read by the paths after this one).
+    """
+    n = len(rows)
+    win = wc.line_windows(lines.buf, lines.start[rows], layout.width)
+    ok = layout.bad(win, ntok) == 0
+    a0, dot, b0 = layout.time
+    n_int, n_frac = dot - a0, b0 - dot - 1
+    if n_int <= 8:
+        value, good = wc.window_number(win, dot, n_int)
+    else:
+        value, good = wc.window_number(win, dot - 8, n_int - 8)
+        low, good2 = wc.window_number(win, dot, 8)
+        value = value * _U64(10 ** 8) + low
+        good &= good2
+    ok &= good
+    frac, good = wc.window_number(win, b0, n_frac)
+    ok &= good
+    value = value * _U64(10 ** n_frac) + frac
+    if (value[ok] >= _U64(2 ** 53)).any():
+        stamp, good = ts.exact_quotient(value.astype(np.int64), n_frac)
+        ok &= good
+    else:
+        stamp = value.astype(np.float64) / 10.0 ** n_frac
+    a1, b1 = layout.channel
+    channel, good = wc.window_number(win, b1, b1 - a1)
+    ok &= good
+    raw = win.view(np.uint8)
+    a2, b2 = layout.ident
+    ext = (raw[:, b2 - 1] | np.uint8(32)) == ord('x')
+    width = b2 - a2
+    if width <= 8:
+        std, good_std = wc.window_hex(win, b2, width)
+    else:
+        std, good_std = np.zeros(n, np.uint32), np.zeros(n, bool)
+    if width > 1:
+        long_id, good_ext = wc.window_hex(win, b2 - 1, width - 1)
+    else:
+        long_id, good_ext = np.zeros(n, np.uint32), np.zeros(n, bool)
+    ident = np.where(ext, long_id, std)
+    ok &= np.where(ext, good_ext, good_std)
+    a3 = layout.dir[0]
+    d0, d1 = raw[:, a3] | np.uint8(32), raw[:, a3 + 1] | np.uint8(32)
+    ok &= ((d0 == ord('r')) | (d0 == ord('t'))) & (d1 == ord('x'))
+    dlc_code, good = wc.window_hex(win, layout.dlc[1], 1)
+    ok &= good
+    out, good = layout.data(win, ntok)
+    ok &= good
+    nbytes = np.minimum(np.minimum(_DLC2LEN[dlc_code.astype(np.int64) & 15], _MAX_DATA), ntok)
+    out.view(_U64)[:, 0] &= np.take(wc.LOW_BYTES, nbytes)
+    if ok.all():
+        return fast_rows(rows, stamp, ident, ext, nbytes, out,
+                         channel=int_channels(channel.astype(np.int64) - 1)), ok
+    idx = np.flatnonzero(ok)
+    return fast_rows(rows[idx], stamp[idx], ident[idx], ext[idx], nbytes[idx], out[idx],
+                     channel=int_channels(channel[idx].astype(np.int64) - 1)), ok
+
+
+def _by_layouts(lines, skip_before):
     """numpy parse of classic data lines: fixed-column layouts, then tokens for the rest."""
     parts, ok = [], np.zeros(len(lines), dtype=bool)
     groups, rest = fixedcols.groups(lines)
@@ -195,7 +347,10 @@ def _fast(lines, skip_before):
     if len(rest):
         rest = np.sort(rest)
         add_leftover_rows(parts, ok, lines, rest, lambda sub: _tokens(sub, skip_before - rest))
-    return concat_rows(parts), ok
+    rows = concat_rows(parts)
+    if rows is None:
+        rows = fast_rows(np.zeros(0, np.int64), [], [], [], [], np.zeros((0, 8), np.uint8))
+    return rows, ok
 
 
 def _tokens(lines, skip_before):

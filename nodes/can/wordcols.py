@@ -311,3 +311,28 @@ class TokenTemplate:
 
 
 _TOKEN_AT = np.arange(MAX_TOKENS)[:, None]
+
+
+def window_hex(win, end, count):
+    """Hex digits in the ``count`` (1..8) bytes before byte ``end`` -> (uint32, ok).
+
+    The 8 bytes before ``end`` with the ones before the field set to ``'0'``, read as four
+    digit pairs through :data:`HEX_PAIRS`.
+    """
+    n = len(win)
+    if end >= 8:
+        x = word_at(win, end - 8)
+    else:
+        x = win[:, 0] << _U64(8 * (8 - end))
+    low = LOW_BYTES[8 - count]
+    x = (x & ~low) | (_ZEROS & low)
+    n_pairs = (count + 1) // 2
+    pairs = np.empty((n_pairs, n), dtype=np.intp)
+    pairs[...] = x.view(np.uint16).reshape(n, 4)[:, 4 - n_pairs:].T
+    value = np.take(HEX_PAIRS, pairs[0]).astype(np.uint32)
+    seen = value.copy()
+    for k in range(1, n_pairs):
+        byte = np.take(HEX_PAIRS, pairs[k])
+        seen |= byte
+        value = (value << np.uint32(8)) | byte
+    return value, (seen & np.uint32(0x100)) == 0
