@@ -31,7 +31,9 @@ def _arrays(s, out, prep):
                 meas=out['measured_power_w'], v=out['speed_mps'], slope=out['slope_rad'],
                 cad=_per_interval(prep, prep.cadence_radps),
                 hr=_per_interval(prep, prep.heart_rate_bpm),
-                cda=s['power_comparison'].get('drafting', {}).get('floor', {}).get('cda_m2'))
+                cda=s['power_comparison'].get('drafting', {}).get('floor', {}).get('cda_m2'),
+                heading=None if prep.heading is None else tuple(
+                    _per_interval(prep, h) for h in prep.heading))
 
 
 def ride_data(i):
@@ -59,7 +61,8 @@ def ride_data(i):
 def score(d, fusion, model=None):
     """(RMSE without, with the heart witness) [W] of one ride's arrays."""
     fused, _ = heart_witness(d['t'], d['dt'], d['est'], d['v'], d['slope'], d['hr'], d['cda'],
-                             calibration=model, fusion=fusion, cadence_radps=d['cad'])
+                             calibration=model, fusion=fusion, cadence_radps=d['cad'],
+                             heading=d.get('heading'))
     base = compare_power(d['t'], d['dt'], d['est'], d['meas'])['rmse_w']
     return base, base if fused is None else compare_power(d['t'], d['dt'], fused,
                                                           d['meas'])['rmse_w']

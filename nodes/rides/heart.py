@@ -28,7 +28,8 @@ runs on the speed-based estimate.
 import numpy as np
 
 from energy_models.cycling_heart import (clean_heart_rate, fuse_power, heart_power, HeartModel,
-                                         identify_heart, refit_rest, window_heart)
+                                         HeartPrior, identify_heart, refit_rest,
+                                         segment_states, window_heart)
 
 CLIMB_GRADE = 0.03       # windows at this mean grade or steeper identify the witness
 MIN_WINDOWS = 10         # climbing windows needed to identify (H3) from the physics
@@ -36,8 +37,14 @@ MIN_REST_WINDOWS = 5     # climbing windows needed to re-identify HR_rest of a c
 COAST_FRACTION = 0.9     # a window coasted (cadence 0) this much of its time: known ~0 W
 SIGMA_FLOOR_W = 15.0     # smallest standard error granted to the witness [W]
 # (H4) constants, chosen by leave-one-ride-out (docs/cycling.md), without and with a calibration
-FUSION = dict(z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
-FUSION_CALIBRATED = dict(z=0.0, c_aero=0.05, sigma0_w=20.0, coast=True)
+# prior: strength of the (H5) priors (0: refuse an implausible intercept), always_prior: (H5)
+# on every ride, param_sd: the parameters' uncertainty in the witness's standard error,
+# seg_windows: (H6) segment length in windows (0: no states), sd_draft / sd_wind_mps: (H6)
+# priors, fuse: (H4) after the states, z_up: two-sided (H4) threshold (None: one-sided)
+STATES_OFF = dict(prior=0.0, always_prior=False, param_sd=False, seg_windows=0, sd_draft=0.2,
+                  sd_wind_mps=0.0, fuse=True, z_up=None)
+FUSION = dict(STATES_OFF, z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
+FUSION_CALIBRATED = dict(STATES_OFF, z=0.0, c_aero=0.05, sigma0_w=20.0, coast=True)
 HEART_KEYS = ('heart.rest_bpm', 'heart.slope_w_per_bpm', 'heart.tau_s',
               'heart.drift_bpm_per_h', 'heart.rmse_w')
 
@@ -77,13 +84,14 @@ def heart_fragment(t_s, dt_s, power_w, hr_bpm, window_s=30.0):
 
 def heart_witness(t_s, dt_s, estimated_w, speed_mps, slope_rad, hr_bpm, cda_m2, rho=1.2,
                   efficiency=0.976, window_s=30.0, calibration=None, fusion=None,
-                  cadence_radps=None):
+                  cadence_radps=None, heading=None):
     """(fused per-interval power [W] or None, report dict) of a ride run (module docstring).
 
     ``calibration`` is a :class:`HeartModel` from a power meter (``fit ride``) or None;
     ``fusion`` overrides :data:`FUSION` (:data:`FUSION_CALIBRATED` with a calibration);
     ``cadence_radps`` per interval (None: no sensor)
-    makes the coasted windows known-zero-power anchors when ``FUSION['coast']``.
+    makes the coasted windows known-zero-power anchors when ``FUSION['coast']``;
+    ``heading`` = (u_E, u_N) per interval (None: no positions) lets (H6) estimate a wind.
     """
     f = dict(FUSION if calibration is None else FUSION_CALIBRATED, **(fusion or {}))
     t = np.asarray(t_s, dtype=float)
@@ -123,7 +131,9 @@ def heart_witness(t_s, dt_s, estimated_w, speed_mps, slope_rad, hr_bpm, cda_m2, 
                          n >= MIN_REST_WINDOWS else 'calibration (too few climbs to '
                          're-identify HR_rest)')
     else:
-        model, why = identify_heart(hm, hs, tm, pp, climb, min_windows=MIN_WINDOWS)
+        prior = HeartPrior(strength=f['prior']) if f['prior'] > 0 else None
+        model, why = identify_heart(hm, hs, tm, pp, climb, min_windows=MIN_WINDOWS,
+                                    prior=prior, always_prior=f['always_prior'])
         if model is None:
             rep['reason'] = f'not identified: {why}'
             return None, rep
@@ -131,8 +141,28 @@ def heart_witness(t_s, dt_s, estimated_w, speed_mps, slope_rad, hr_bpm, cda_m2, 
     rep['model'] = model.as_dict()
     ph = heart_power(hm, hs, tm, model)
     sigma = max(float(model.rmse_w) if np.isfinite(model.rmse_w) else 0.0, SIGMA_FLOOR_W)
-    fused_w, use = fuse_power(pp, ph, sigma, aero, full & ~climb, f['z'], f['c_aero'],
-                              f['sigma0_w'])
+    sig_w = model.sigma_w(hm, hs, tm, SIGMA_FLOOR_W) if f['param_sd'] else sigma
+    other = full & ~climb
+    base = pp
+    if f['seg_windows']:
+        hd = None
+        if heading is not None:
+            hd = tuple(_window_means(t, dt, np.asarray(h, dtype=float), window_s)[1]
+                       for h in heading)
+        _, vm = _window_means(t, dt, np.asarray(speed_mps, dtype=float), window_s)
+        base, deltas, winds = segment_states(pp, ph, sig_w, aero, vm, other,
+                                             int(f['seg_windows']), f['sd_draft'],
+                                             f['sd_wind_mps'], hd)
+        rep['states'] = dict(segment_s=float(f['seg_windows'] * window_s),
+                             drafting=[round(float(x), 3) for x in deltas],
+                             wind_east_north_mps=[[round(float(a), 2), round(float(b), 2)]
+                                                  for a, b in winds])
+    if f['fuse']:
+        fused_w, use = fuse_power(base, ph, sig_w, aero, other, f['z'], f['c_aero'],
+                                  f['sigma0_w'], f['z_up'])
+    else:
+        fused_w, use = base, np.zeros(len(base), dtype=bool)
+    use = use | (other & np.isfinite(pp) & (np.abs(fused_w - pp) > 1e-9))
     k = np.floor((t - t[0]) / window_s).astype(int)
     ratio = np.where(use & (pp > 0), fused_w / np.where(pp > 0, pp, 1.0), 1.0)
     fused = est * ratio[k]
