@@ -26,10 +26,11 @@ from nodes.rides.validation import RIDES
 
 def _grid():
     ident = [dict(prior=0.0)] + [dict(prior=s, always_prior=a, param_sd=p)
-                                 for s in (0.5, 1.0, 2.0) for a in (False, True)
+                                 for s in (1.0, 2.0) for a in (False, True)
                                  for p in (False, True)]
     states = [dict(seg_windows=0)] + [dict(seg_windows=n, sd_draft=d, sd_wind_mps=w)
-                                      for n in (20, 40) for d in (0.1, 0.3) for w in (0.0, 3.0)]
+                                      for n, d, w in ((20, 0.05, 0.0), (20, 0.15, 1.0),
+                                                      (40, 0.15, 1.0), (20, 0.3, 3.0))]
     fusion = [dict(fuse=True), dict(fuse=True, z_up=1.0), dict(fuse=False)]
     return [dict(STATES_OFF, **a, **b, **c) for a, b, c in product(ident, states, fusion)
             if not (c['fuse'] is False and b['seg_windows'] == 0)]

@@ -388,6 +388,10 @@ def identify_heart(hr_mean_bpm, hr_slope_bpmps, t_mean_s, power_w, mask=None,
         return None, ('power-heart-rate slope (with the priors) outside '
                       f'{lo:g}-{hi:g} W/bpm: heart rate does not follow power on these windows')
     _, tau, k, rest, rmse, used, cov = fit
+    if not REST_RANGE_BPM[0] <= rest <= REST_RANGE_BPM[1]:
+        return None, (f'zero-power heart rate {rest:.0f} bpm (with the priors) outside '
+                      f'{REST_RANGE_BPM[0]:g}-{REST_RANGE_BPM[1]:g} bpm: the windows contradict '
+                      'the population priors')
     return HeartModel(rest, k, float(tau), d, rmse, used, cov, True), None
 
 

@@ -499,7 +499,9 @@ def evaluate_loaded(ride, config='bicycle', overrides=(), max_gap_s=10.0, window
     if not indoor:              # heart rate as a second witness (nodes/rides/heart.py)
         s['heart_rate'], fused = ride_heart(cfg, out, meas, window_s, heart_values,
                                             _per_interval(prep, prep.heart_rate_bpm),
-                                            _per_interval(prep, prep.cadence_radps))
+                                            _per_interval(prep, prep.cadence_radps),
+                                            None if prep.heading is None else tuple(
+                                                _per_interval(prep, h) for h in prep.heading))
         if fused is not None:
             out['cyclist_power_fused_w'] = fused
     out['measured_power_w'] = meas

@@ -45,6 +45,7 @@ STATES_OFF = dict(prior=0.0, always_prior=False, param_sd=False, seg_windows=0, 
                   sd_wind_mps=0.0, fuse=True, z_up=None)
 FUSION = dict(STATES_OFF, z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
 FUSION_CALIBRATED = dict(STATES_OFF, z=0.0, c_aero=0.05, sigma0_w=20.0, coast=True)
+FRAGMENT_PRIOR = None    # (H5) priors of a power meter's heart fit (None: refuse), see docs
 HEART_KEYS = ('heart.rest_bpm', 'heart.slope_w_per_bpm', 'heart.tau_s',
               'heart.drift_bpm_per_h', 'heart.rmse_w')
 
@@ -63,18 +64,21 @@ def model_from_config(values):
                       float(values.get('heart.rmse_w', SIGMA_FLOOR_W)), 0)
 
 
-def heart_fragment(t_s, dt_s, power_w, hr_bpm, window_s=30.0):
+def heart_fragment(t_s, dt_s, power_w, hr_bpm, window_s=30.0, prior='default'):
     """(``heart.*`` config keys, note) of (H3) fitted on a power meter's windows.
 
     Per-interval arrays; ({}, reason) when the heart rate is unusable or does not follow the
-    power.
+    power. ``prior`` a :class:`HeartPrior` of (H5) for an implausible intercept (None:
+    refused; 'default': :data:`FRAGMENT_PRIOR`).
     """
+    prior = FRAGMENT_PRIOR if prior == 'default' else prior
     hr, counts = clean_heart_rate(t_s, hr_bpm)
     if not counts['usable']:
         return {}, counts['reason']
     cover, hm, hs, tm = window_heart(t_s, dt_s, hr, window_s)
     pc, pm = _window_means(t_s, dt_s, power_w, window_s)
-    model, why = identify_heart(hm, hs, tm, np.where(pc >= 0.8 * window_s, pm, np.nan))
+    model, why = identify_heart(hm, hs, tm, np.where(pc >= 0.8 * window_s, pm, np.nan),
+                                prior=prior)
     if model is None:
         return {}, why
     d = model.as_dict()
@@ -138,6 +142,8 @@ def heart_witness(t_s, dt_s, estimated_w, speed_mps, slope_rad, hr_bpm, cda_m2, 
             rep['reason'] = f'not identified: {why}'
             return None, rep
         rep['source'] = 'identified on the climbs and coasted windows (physics estimate)'
+        if model.regularised:
+            rep['source'] += ', with population priors (those windows span too little power)'
     rep['model'] = model.as_dict()
     ph = heart_power(hm, hs, tm, model)
     sigma = max(float(model.rmse_w) if np.isfinite(model.rmse_w) else 0.0, SIGMA_FLOOR_W)
@@ -186,12 +192,13 @@ def split_heart_keys(items):
 
 
 def ride_heart(cfg, out, measured_w, window_s=30.0, heart_values=None, hr_bpm=None,
-               cadence_radps=None):
+               cadence_radps=None, heading=None):
     """(``heart_rate`` report, fused per-interval power or None) of an evaluated ride.
 
     ``cfg`` the vehicle config (CdA, air density, drivetrain efficiency), ``out`` the ride
     outputs, ``measured_w`` the power meter per interval (NaN: none; only scored, never used),
-    ``heart_values`` the ``heart.*`` keys of a calibration, ``hr_bpm`` per interval.
+    ``heart_values`` the ``heart.*`` keys of a calibration, ``hr_bpm`` per interval,
+    ``heading`` (u_E, u_N) per interval or None.
     """
     from nodes.rides.evaluate import compare_power
     cda = float(cfg['road_load.drag_coefficient']) * float(cfg['road_load.frontal_area_m2'])
@@ -200,7 +207,7 @@ def ride_heart(cfg, out, measured_w, window_s=30.0, heart_values=None, hr_bpm=No
                                float(cfg['road_load.air_density_kgpm3']),
                                float(cfg['vehicle.drivetrain_efficiency']), window_s,
                                model_from_config(heart_values or {}),
-                               cadence_radps=cadence_radps)
+                               cadence_radps=cadence_radps, heading=heading)
     if fused is not None and np.isfinite(measured_w).any():
         rep['power_comparison'] = compare_power(out['t_s'], out['dt_s'], fused, measured_w,
                                                 window_s)
@@ -215,8 +222,14 @@ def heart_text(rep):
         return f"heart rate not used: {rep['reason']}"
     m = rep['model']
     line = (f"heart rate ({rep['source']}: {m['slope_w_per_bpm']:.2f} W/bpm, tau "
-            f"{m['tau_s']:.0f} s, {m['rest_bpm']:.0f} bpm at 0 W, drift "
-            f"{m['drift_bpm_per_h']:+.1f} bpm/h): ")
+            f"{m['tau_s']:.0f} s, {m['rest_bpm']:.0f} bpm at 0 W"
+            + (f" ± {m['rest_sd_bpm']:.0f} (population priors)" if m.get('regularised') else '')
+            + f", drift {m['drift_bpm_per_h']:+.1f} bpm/h): ")
+    st = rep.get('states')
+    if st:
+        wind = max((float(np.hypot(*w)) for w in st['wind_east_north_mps']), default=0.0)
+        line += (f"drafting up to {100 * max(st['drafting'], default=0.0):.0f} %, wind up to "
+                 f"{wind:.1f} m/s on {st['segment_s'] / 60:.0f} min segments; ")
     if not rep['windows_heart']:
         return line + 'agrees with the speed-based estimate, not used'
     line += (f"used on {rep['windows_heart']} of {rep['windows']} windows "
@@ -242,7 +255,7 @@ def validation_columns(summary):
                 heart_reason=rep.get('reason'))
 
 
-def ride_fragment(ride, altitude_lag_s=None, window_s=30.0):
+def ride_fragment(ride, altitude_lag_s=None, window_s=30.0, prior='default'):
     """(``heart.*`` keys, note) of (H3) fitted on the power meter of a :class:`Ride`.
 
     What ``fit ride`` adds to its fragment (the fitted part of the ride): ``ride
@@ -259,7 +272,8 @@ def ride_fragment(ride, altitude_lag_s=None, window_s=30.0):
         dt.append(np.diff(prep.t_s[a:b]))
         p.append(prep.power_w[a + 1:b])
         hr.append(prep.heart_rate_bpm[a + 1:b])
-    return heart_fragment(*(np.concatenate(x) for x in (t, dt, p, hr)), window_s=window_s)
+    return heart_fragment(*(np.concatenate(x) for x in (t, dt, p, hr)), window_s=window_s,
+                          prior=prior)
 
 
 def add_heart_keys(fit, ride):
