@@ -43,7 +43,7 @@ SIGMA_FLOOR_W = 15.0     # smallest standard error granted to the witness [W]
 # priors, fuse: (H4) after the states, z_up: two-sided (H4) threshold (None: one-sided)
 STATES_OFF = dict(prior=0.0, always_prior=False, param_sd=False, seg_windows=0, sd_draft=0.2,
                   sd_wind_mps=0.0, fuse=True, z_up=None)
-FUSION = dict(STATES_OFF, z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
+FUSION = dict(STATES_OFF, prior=1.0, z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
 FUSION_CALIBRATED = dict(STATES_OFF, z=0.0, c_aero=0.05, sigma0_w=20.0, coast=True)
 FRAGMENT_PRIOR = None    # (H5) priors of a power meter's heart fit (None: refuse), see docs
 HEART_KEYS = ('heart.rest_bpm', 'heart.slope_w_per_bpm', 'heart.tau_s',
