@@ -300,7 +300,7 @@ def _forward_fit(cands, p, th, d, prior):
              + ((b[1] - s0) / s_sd) ** 2 + len(e) * np.log(sigma ** 2))
         if b[1] <= 0:
             continue
-        k = 1.0 / b[1]
+        k = float(1.0 / b[1])
         # (k, R) = (1/s, R): covariance by the Jacobian diag(-1/s², 1)
         jac = np.array([[0.0, -k * k], [1.0, 0.0]])
         cv = jac @ c @ jac.T

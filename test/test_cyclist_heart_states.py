@@ -149,3 +149,29 @@ def test_witness_with_states_on_a_synthesised_group_ride():
                                     [dw] ** 2))
     assert err(fused) < 0.6 * err(phys)
     assert max(rep['states']['drafting']) > 0.2
+
+
+def test_ride_witness_uses_the_priors_where_the_climbs_extrapolate_and_says_so():
+    from energy_models.cycling_heart import HeartModel, simulate_heart
+    true_model = HeartModel(rest_bpm=70.0, slope_w_per_bpm=3.5, tau_s=30.0)
+    for seed in range(40):                       # a ride whose free fit is refused
+        rng = np.random.default_rng(seed)
+        n = 7200
+        t = np.arange(n, dtype=float)
+        climb = (t // 600) % 2 == 0
+        true = np.where(climb, 250.0 + rng.normal(0, 3.0, n // 60).repeat(60), 150.0)
+        hr = np.round(simulate_heart(t, true, true_model) + rng.normal(0, 2.0, n))
+        phys = true + rng.normal(0, 25.0, n)
+        args = (t[1:], np.diff(t), phys[:-1], np.where(climb, 5.0, 9.0)[:-1],
+                np.arctan(np.where(climb, 0.06, 0.0))[:-1], hr[1:], 0.32)
+        _, off = heart_witness(*args, fusion=dict(FUSION, prior=0.0))
+        if off['model'] is None and 'zero-power heart rate' in off['reason']:
+            break
+    else:
+        pytest.fail('no synthesised ride with an extrapolated intercept')
+    fused, on = heart_witness(*args)
+    assert on['model']['regularised'] and 'population priors' in on['source']
+    assert 40.0 <= on['model']['rest_bpm'] <= 110.0
+    assert on['model']['rest_sd_bpm'] > 0
+    from nodes.rides.heart import heart_text
+    assert 'population priors' in heart_text(on)
