@@ -10,9 +10,11 @@ speed, slope, cadence, heart rate) and
 2. identifies the response (H1) by its window inverse (H3) on the windows where the physics
    estimate is trustworthy: steady climbs (30 s mean grade ≥ :data:`CLIMB_GRADE`, where
    gravity dominates and drafting and wind matter little); at least :data:`MIN_WINDOWS` of
-   them or no use of the heart rate. With a calibration (``heart.*`` keys written by ``fit
-   ride`` from a power meter) the slope, time constant and drift are the calibration's and
-   only HR_rest (the day's offset) is re-identified on the climbs (:data:`MIN_REST_WINDOWS`);
+   them or no use of the heart rate; an intercept outside the physiological range is placed
+   by the population priors (H5, ``FUSION['prior']``) instead of refused. With a
+   calibration (``heart.*`` keys written by ``fit ride`` from a power meter) the slope, time
+   constant and drift are the calibration's and only HR_rest (the day's offset) is
+   re-identified on the climbs (:data:`MIN_REST_WINDOWS`);
    Coasted windows (cadence 0 on :data:`COAST_FRACTION` of the window: 0 W) are identification
    windows too;
 3. fuses per window by (H4) on the other windows: where the solo estimate is more than
@@ -20,6 +22,10 @@ speed, slope, cadence, heart rate) and
    inverse-variance blend (constants :data:`FUSION`, :data:`FUSION_CALIBRATED`). The
    constants were chosen by leave-one-ride-out over
    the validation rides (``docs/cycling.md``, "Heart rate as a second witness").
+
+The drafting/wind segment states (H6), the parameters' uncertainty in the witness's error
+and a two-sided fusion are options of ``fusion`` (off: they lost the leave-one-ride-out,
+``bench/heart_states_loro.py``).
 
 The fused estimate is reported beside the speed-based one (``heart_rate`` in the JSON,
 ``power_comparison`` of the fused series when a meter is present); the rider model itself
