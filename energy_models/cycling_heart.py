@@ -442,7 +442,7 @@ def fuse_power(physics_w, heart_w, sigma_heart_w, aero_w, eligible, z=1.0, c_aer
 
 
 def segment_states(physics_w, heart_w, sigma_w, aero_w, speed_mps, eligible, seg_windows,
-                   sd_draft, sd_wind_mps=0.0, heading=None):
+                   sd_draft, sd_wind_mps=0.0, heading=None, min_z=0.0):
     """(corrected window power [W], delta per segment, (w_E, w_N) per segment [m/s]) by (H6).
 
     Window arrays: ``physics_w`` the speed-based estimate, ``heart_w`` the witness (H3),
@@ -450,6 +450,8 @@ def segment_states(physics_w, heart_w, sigma_w, aero_w, speed_mps, eligible, seg
     the estimate, ``speed_mps`` the mean speed, ``eligible`` the windows that may inform and
     take the states; ``heading`` = (u_E, u_N) window means or None (no wind then, nor with
     ``sd_wind_mps`` 0). Segments are ``seg_windows`` consecutive windows from the start.
+    ``min_z`` > 0 keeps a segment's drafting (wind) only where it is that many posterior
+    standard errors from 0 (a significance gate).
     """
     pp = np.asarray(physics_w, dtype=float)
     ph = np.asarray(heart_w, dtype=float)
@@ -490,6 +492,12 @@ def segment_states(physics_w, heart_w, sigma_w, aero_w, speed_mps, eligible, seg
             theta = theta + step
             if np.max(np.abs(step)) < 1e-6:
                 break
+        if min_z > 0:
+            cov = np.linalg.inv(x.T @ (x * wgt[:, None]) + prec)
+            if theta[0] < min_z * np.sqrt(cov[0, 0]):
+                theta[0] = 0.0
+            if wind and (theta[1] ** 2 / cov[1, 1] + theta[2] ** 2 / cov[2, 2]) < 2 * min_z ** 2:
+                theta[1:] = 0.0
         deltas[j] = float(np.clip(theta[0], *DRAFT_RANGE))
         if wind:
             w = theta[1:]

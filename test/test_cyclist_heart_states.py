@@ -175,3 +175,17 @@ def test_ride_witness_uses_the_priors_where_the_climbs_extrapolate_and_says_so()
     assert on['model']['rest_sd_bpm'] > 0
     from nodes.rides.heart import heart_text
     assert 'population priors' in heart_text(on)
+
+
+def test_significance_gate_keeps_clear_states_and_drops_noise():
+    phys, heart, aero, v, hd, true, seg = states_windows()
+    ones = np.ones(len(v), bool)
+    rng = np.random.default_rng(9)
+    noise_only = phys + rng.normal(0, 8.0, len(v))          # the heart agrees with the physics
+    _, d, w = segment_states(phys, noise_only, 8.0, aero, v, ones, seg, 1.0, 10.0, hd,
+                             min_z=3.0)
+    assert not d.any() and not w.any()
+    _, d0, _ = segment_states(phys, noise_only, 8.0, aero, v, ones, seg, 1.0, 10.0, hd)
+    assert d0.any()                                          # ungated, noise leaves a state
+    _, d, w = segment_states(phys, heart, 8.0, aero, v, ones, seg, 1.0, 10.0, hd, min_z=3.0)
+    assert d[2] == pytest.approx(0.3, abs=0.1) and np.hypot(*w[1]) > 3.0

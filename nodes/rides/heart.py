@@ -46,9 +46,10 @@ SIGMA_FLOOR_W = 15.0     # smallest standard error granted to the witness [W]
 # prior: strength of the (H5) priors (0: refuse an implausible intercept), always_prior: (H5)
 # on every ride, param_sd: the parameters' uncertainty in the witness's standard error,
 # seg_windows: (H6) segment length in windows (0: no states), sd_draft / sd_wind_mps: (H6)
-# priors, fuse: (H4) after the states, z_up: two-sided (H4) threshold (None: one-sided)
+# priors, min_z: (H6) significance gate, fuse: (H4) after the states, z_up: two-sided (H4)
+# threshold (None: one-sided)
 STATES_OFF = dict(prior=0.0, always_prior=False, param_sd=False, seg_windows=0, sd_draft=0.2,
-                  sd_wind_mps=0.0, fuse=True, z_up=None)
+                  sd_wind_mps=0.0, min_z=0.0, fuse=True, z_up=None)
 FUSION = dict(STATES_OFF, prior=1.0, z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
 FUSION_CALIBRATED = dict(STATES_OFF, z=0.0, c_aero=0.05, sigma0_w=20.0, coast=True)
 FRAGMENT_PRIOR = None    # (H5) priors of a power meter's heart fit (None: refuse), see docs
@@ -164,7 +165,7 @@ def heart_witness(t_s, dt_s, estimated_w, speed_mps, slope_rad, hr_bpm, cda_m2, 
         _, vm = _window_means(t, dt, np.asarray(speed_mps, dtype=float), window_s)
         base, deltas, winds = segment_states(pp, ph, sig_w, aero, vm, other,
                                              int(f['seg_windows']), f['sd_draft'],
-                                             f['sd_wind_mps'], hd)
+                                             f['sd_wind_mps'], hd, f['min_z'])
         rep['states'] = dict(segment_s=float(f['seg_windows'] * window_s),
                              drafting=[round(float(x), 3) for x in deltas],
                              wind_east_north_mps=[[round(float(a), 2), round(float(b), 2)]
