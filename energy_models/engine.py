@@ -63,6 +63,10 @@ PARAMETERS = (
           'with engine.stop_start: share of the standstill time the engine is off (expected '
           'value; the rest of it idles: stops the controller does not take for warm-up, '
           'battery or climate reasons, the shut-down delay, the restart)'),
+    Param('engine.efficiency_factor', FLOAT, 1.0, '-', 0.5, 2.0,
+          'measured calibration (W10): the fuel power of the map is divided by this (the '
+          'Willans coefficients k_e0..k_e4 and the deactivation saving); 1 = the map as '
+          'configured'),
     Param('engine.deactivation_k_e0', FLOAT, 0.0, 'N*m', 0.0, 500.0,
           'cylinder deactivation (W6): k_e0 falls by this while the engine runs on part '
           'of its cylinders (torque ≤ engine.deactivation_max_torque_nm, speed within the '
@@ -221,19 +225,28 @@ class Engine:
 
     @classmethod
     def from_config(cls, cfg):
-        """Build from a validated config."""
+        """Build from a validated config.
+
+        ``engine.efficiency_factor`` f (W10): P_f = P_f,map / f. (2.24) is linear in k_e0..k_e4,
+        so the coefficients (and the deactivation saving Δk_e0 of (W6)) are divided by f and
+        every user of the map (the ICEV chain, the hybrid kernel) sees the calibrated one.
+        """
         s = cfg.section('engine')
+        f = s['efficiency_factor']
+        ks = [s[k] / f for k in ('k_e0', 'k_e1', 'k_e2', 'k_e3', 'k_e4')]
+        deact = tuple(s[k] for k in DEACTIVATION)
+        deact = (deact[0] / f,) + deact[1:]
         model = s['full_load_model']
         coeffs = {'natural': ('k_e5', 'k_e6', 'k_e7'),
                   'turbo': ('k_e8', 'k_e9', 'k_e10', 'k_e11', 'k_e12')}.get(model, ())
-        return cls(Willans(s['k_e0'], s['k_e1'], s['k_e2'], s['k_e3'], s['k_e4']),
+        return cls(Willans(*ks),
                    s['idle_speed_radps'], s['launch_speed_radps'] or s['idle_speed_radps'],
                    s['max_speed_radps'], model, tuple(s[k] for k in coeffs), s['stop_start'],
                    s['aux_power_w'], s['fuel_lhv_jpkg'], s['fuel_density_kgpl'],
                    s['high_load_fraction'], s['high_load_fuel_factor'],
                    s['charge_unmet_power'],
                    max(s['cutoff_min_speed_radps'], s['idle_speed_radps']),
-                   tuple(s[k] for k in DEACTIVATION) if s['deactivation_k_e0'] else (),
+                   deact if s['deactivation_k_e0'] else (),
                    s['stop_start_share'])
 
     def max_torque(self, omega):
@@ -464,3 +477,44 @@ def check_engine(values):
     if (inv_e < 1.0).any():
         raise ConfigError('engine.k_e2..k_e4 give 1/e < 1 (efficiency above 100 %) somewhere '
                           f'in 0..{wmax:g} rad/s')
+
+
+def starter_generator_fuel_saving_j(brake_power_w, dt_s, engine_mode, speed_mps,
+                                    engine_speed_radps, engine, efficiency, max_power_w,
+                                    round_trip_efficiency):
+    """Fuel [J] a 48 V starter-generator saves over a charge-sustaining trace (W11).
+
+    The machine on the crank (belt or integrated) recovers braking power that the friction
+    brakes would take, P_rec = min(η_t P_brake, P_sg,max) per interval, and stores it with
+    the round-trip efficiency η_rt. Over a trace that starts and ends at the same state of
+    charge, the stored energy E = η_rt Σ P_rec Δt supplies the accessories: first while the
+    engine is off at standstill (their energy was not charged to fuel there), then in place
+    of the alternator while the engine runs on fuel (traction, slip, idle; in cut-off the
+    vehicle's inertia drives them for free), where each joule of accessory load costs
+    1/e(ω) of fuel (the slope of (2.24) at the interval's engine speed). The saving is the
+    fuel of the displaced running-engine accessory load::
+
+        ΔE_f = Σ_on P_aux/e(ω) Δt · min(1, max(0, E − E_aux,off) / E_aux,on)        (W11)
+
+    Boost (electric torque on acceleration) is not modelled, so this is the lower end of
+    what such a system saves. Arrays per interval: ``brake_power_w`` friction-brake power
+    at the wheels [W], ``dt_s``, ``engine_mode`` (the ICEV chain's modes), ``speed_mps``,
+    ``engine_speed_radps``; ``engine``: :class:`Engine` (its Willans coefficients and
+    accessory load); ``efficiency``: η_t.
+    """
+    dt = np.asarray(dt_s, dtype=float)
+    mode = np.asarray(engine_mode)
+    rec = np.minimum(np.maximum(np.asarray(brake_power_w, dtype=float), 0.0) * efficiency,
+                     max_power_w)
+    stored = round_trip_efficiency * float(np.sum(rec * dt))
+    on = (mode == MODE_TRACTION) | (mode == MODE_SLIP) | (mode == MODE_IDLE)   # on fuel
+    off = (mode == MODE_OFF) & (np.asarray(speed_mps) <= 0)
+    aux_off = engine.aux_power_w * float(np.sum(dt[off]))
+    aux_on = engine.aux_power_w * float(np.sum(dt[on]))
+    if aux_on <= 0.0:
+        return 0.0
+    w = engine.willans
+    inv_e = willans_inverse_efficiency(np.asarray(engine_speed_radps, dtype=float)[on],
+                                       w.k_e2, w.k_e3, w.k_e4)
+    fuel_on = engine.aux_power_w * float(np.sum(inv_e * dt[on]))
+    return fuel_on * min(1.0, max(0.0, stored - aux_off) / aux_on)
