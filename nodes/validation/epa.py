@@ -14,7 +14,13 @@ see that folder's README) a vehicle config is built from the list's columns alon
 - gearbox: ``gearbox.model: generic`` from # of gears, transmission type, N/V and axle ratio;
   a torque converter (open below ``lockup_mps``) for A/SA/CVT/SCV with lock-up ``Y``,
 - idle speed from the number of cylinders, launch speed by clutch or converter
-  (:class:`VehicleConstants`).
+  (:class:`VehicleConstants`);
+- the top gear's N/V checked against the rows of the same gearbox (:func:`top_gear_nv`);
+- 48 V mild hybrids (:func:`is_mild_hybrid`: the list's name or the spec table's engine
+  line) stop the engine at every stop and recover braking energy (W11,
+  :func:`starter_generator_saving_j`);
+- each cycle run with the inertia of the trace the laboratory driver drove (SAE J2951
+  inertia work rating, :func:`driven_inertia_factor`).
 
 Cycles: HWFE is run on HWFET (bundled). The FTP is UDDS with a cold start (bag 1: first
 505 s from a cold engine; bag 2: the rest, stabilised; bag 3: the first 505 s again, hot).
@@ -50,6 +56,7 @@ import numpy as np
 
 from energy_models import build_powertrain, generic, simulate, validate_config
 from energy_models.constants import LB_KG
+from energy_models.engine import starter_generator_fuel_saving_j
 from energy_models.fitting import coordinate_search, levenberg_marquardt
 from energy_models.params import ConfigError
 from nodes.common.config import share_dir
@@ -91,6 +98,10 @@ class VehicleConstants:
     unlocked_efficiency: float = 0.8965         # transmission efficiency with the converter open
     cutoff_rpm: float = 1220                   # decel fuel cut-off only above this (0: idle)
     stop_start_share: float = 0.04019               # stop-start: share of standstill engine-off
+    drive_quality_share: float = 1.0          # share of the J2951 inertia correction (1: all)
+    mild_hybrid_stop_share: float = 1.0       # 48 V starter-generator: engine off at every stop
+    starter_generator_power_w: float = 12e3   # its recuperation limit (W11); 0: no recovery
+    starter_generator_round_trip: float = 0.8   # machine, inverter and 48 V battery, both ways
 
 
 def load_rows(path=DATA):
@@ -115,6 +126,48 @@ def guessed_turbo(row):
     return number(row, 'rated_hp') * HP_W / 1e3 / number(row, 'displacement_l') > TURBO_KW_PER_L
 
 
+NV_SIBLING_FACTOR = 1.3
+_TOP_NV = {}
+
+
+def _nv_group(row):
+    return tuple((row.get(k) or '').strip().upper() for k in (
+        'make', 'displacement_l', 'cylinders', 'transmission_code', 'gears', 'axle_ratio'))
+
+
+def top_gear_nv(row, rows=None):
+    """The top gear's N/V [rpm/mph] of a row, checked against its siblings in the list.
+
+    N/V = i_axle i_top / (2π r_w) (per mph): rows of one make, engine (displacement,
+    cylinders), transmission (code, gears) and axle ratio have the same i_axle i_top, and
+    their N/V can differ only by the tyre's rolling radius (a few per cent between the
+    wheel options of one model). An N/V above :data:`NV_SIBLING_FACTOR` times the smallest
+    of the group cannot be the same top gear (adjacent gears of a 6- to 9-speed gearbox
+    differ by 1.15-1.3, two gears by more): it is another gear's, and the group's smallest,
+    the tallest gear listed, is the top gear. ``rows``: the list to compare with (default
+    the shipped one).
+    """
+    nv = number(row, 'nv_ratio')
+    if rows is None:
+        if not _TOP_NV:
+            _TOP_NV.update(_top_nv_table(load_rows()))
+        table = _TOP_NV
+    else:
+        table = _top_nv_table(rows)
+    low = table.get(_nv_group(row), nv)
+    return low if nv > NV_SIBLING_FACTOR * low else nv
+
+
+def _top_nv_table(rows):
+    out = {}
+    for r in rows:
+        nv = number(r, 'nv_ratio')
+        if 5.0 <= nv <= 200.0:
+            key = _nv_group(r)
+            out[key] = min(out.get(key, nv), nv)
+    return out
+
+
 def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True):
     """Flat config values of one car from its test-list columns (see module docstring).
 
@@ -134,7 +187,7 @@ def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True):
     idle = float(np.clip(vc.idle_rpm * (4.0 / z) ** vc.idle_cylinder_exponent, 500.0, 1000.0))
     launch = vc.converter_launch_rpm if kind in ('automatic', 'cvt') else vc.launch_rpm
     converter = kind in ('automatic', 'cvt') and row.get('lockup', 'Y').strip() == 'Y'
-    nv = number(row, 'nv_ratio')
+    nv = top_gear_nv(row)
     values = {
         'gearbox.lockup_speed_mps': vc.lockup_mps if converter else 0.0,
         'gearbox.unlocked_efficiency': vc.unlocked_efficiency,
@@ -172,16 +225,45 @@ def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True):
         'gearbox.axle_ratio': number(row, 'axle_ratio'),
     }
     spec = engine_specs.engine_spec(row, spec_table(specs))
+    mild = is_mild_hybrid(row, specs)
     if spec:
-        values.update(engine_specs.spec_values(spec, turbo, mild_hybrid(row), geometry))
+        values.update(engine_specs.spec_values(spec, turbo, mild, geometry))
+    if mild:
+        values['engine.stop_start'] = True
+        values['engine.stop_start_share'] = vc.mild_hybrid_stop_share
     return values
+
+
+def is_mild_hybrid(row, specs=None):
+    """A 48 V mild hybrid: named by the list (:func:`mild_hybrid`) or by its spec table line."""
+    return mild_hybrid(row) or engine_specs.mild_hybrid(
+        engine_specs.engine_spec(row, spec_table(specs)))
+
+
+def starter_generator_saving_j(pt, o, vc=VehicleConstants(), mask=None):
+    """Fuel [J] a mild hybrid's starter-generator saves on the simulated outputs ``o`` (W11).
+
+    :func:`energy_models.engine.starter_generator_fuel_saving_j` with the global machine
+    power and round-trip efficiency of ``vc``; ``mask``: the intervals of a part of the cycle.
+    """
+    m = slice(None) if mask is None else mask
+    return starter_generator_fuel_saving_j(
+        o['friction_brake_power_w'][m], o['dt_s'][m], o['engine_mode'][m], o['speed_mps'][m],
+        o['engine_speed_radps'][m], pt.engine, pt.efficiency, vc.starter_generator_power_w,
+        vc.starter_generator_round_trip)
 
 
 def mild_hybrid(row):
     """Whether the list names the car a 48 V mild hybrid (column ``mild_hybrid``).
 
-    A belt starter-generator stops the engine at standstill and restarts it; its small
-    recuperation and boost are not modelled (the engine vehicle gets stop-start).
+    A belt starter-generator stops the engine at standstill and restarts it and recovers
+    braking energy (:func:`starter_generator_saving_j`); its boost is not modelled. The
+    spec table names the others (:func:`nodes.validation.engine_specs.mild_hybrid`). A
+    12 V starter's stop-start (``engine.stop_start_share`` = ``stop_start_share``) is
+    inhibited by battery, climate and warm-up conditions most of a test's stops; the
+    starter-generator restarts the engine without the starter (and its 48 V battery holds
+    the accessories), so a mild hybrid stops it at every stop
+    (``mild_hybrid_stop_share``, 1).
     """
     return (row.get('mild_hybrid') or 'N').strip() == 'Y'
 
@@ -194,20 +276,61 @@ def _mpg(fuel_j, distance_m):
     return (distance_m / 1609.344) / gallons
 
 
+DRIVE_COLUMN = {'udds': 'ftp_iwr_pct', 'hwfet': 'hwfe_iwr_pct'}
+
+
+def driven_inertia_factor(row, cycle, vc=VehicleConstants()):
+    """Inertial work of the trace driven over the target's, 1 + IWR/100 (SAE J2951) [-].
+
+    The list gives per test the inertia work rating IWR = (IW_D − IW_T)/IW_T · 100 of the
+    driven trace D against the target trace T, IW = Σ M_e max(a, 0) v Δt the positive
+    inertial work of the equivalent inertia (the FTP's for ``udds``, the HWFE's for
+    ``hwfet``; column :data:`DRIVE_COLUMN`). Scaling the simulated vehicle's inertial mass
+    by this factor scales the inertial work of the simulated cycle by it, so the compared
+    work is the work the laboratory driver actually made the vehicle do (its road-load work
+    is left as the target's: the list's energy rating mixes in the distance). Empty (not
+    given): 1. ``vc.drive_quality_share`` scales the correction (1: physical).
+    """
+    text = (row.get(DRIVE_COLUMN[cycle]) or '').strip()
+    if not text or not vc.drive_quality_share:
+        return 1.0
+    return 1.0 + vc.drive_quality_share * float(text) / 100.0
+
+
+def driven_config(cfg, factor):
+    """The validated config with the inertial mass m + m_r scaled by ``factor`` (flat road)."""
+    if factor == 1.0:
+        return cfg
+    return cfg.replace(vehicle__mass_kg=cfg['vehicle.mass_kg'] * factor,
+                       vehicle__rotating_mass_kg=cfg['vehicle.rotating_mass_kg'] * factor)
+
+
 def predict(row, vc=VehicleConstants(), specs=None, geometry=True):
     """Predicted hot-UDDS and HWFET fuel economy [mpg] and diagnostics of one car.
 
     ``specs``: the engine spec table (:func:`spec_table`; ``()`` = the list's columns alone);
-    ``geometry``: use its geometry and rating columns (:func:`vehicle_values`).
+    ``geometry``: use its geometry and rating columns (:func:`vehicle_values`). Each cycle is
+    run with the inertia of the trace driven (:func:`driven_inertia_factor`).
     """
-    pt = build_powertrain(validate_config(vehicle_values(row, vc, specs, geometry)))
+    cfg = validate_config(vehicle_values(row, vc, specs, geometry))
+    mild = is_mild_hybrid(row, specs)
+    built = {}
     out = {}
     for name in ('udds', 'hwfet'):
+        factor = driven_inertia_factor(row, name, vc)
+        if factor not in built:
+            built[factor] = build_powertrain(driven_config(cfg, factor))
+        pt = built[factor]
         t, v, slope = testlist.cycle(name)
         res = simulate(pt, t, v, slope)
         o = res.outputs
         e = o['fuel_power_w'] * o['dt_s']
         d = o['speed_mps'] * o['dt_s']
+        if mild and vc.starter_generator_power_w:      # (W11), spread over its intervals
+            first = o['t_s'] <= BAG1_END_S
+            for part in (first, ~first):
+                saved = starter_generator_saving_j(pt, o, vc, part)
+                e = np.where(part, e * (1.0 - saved / max(e[part].sum(), 1e-9)), e)
         out[name] = _mpg(e.sum(), d.sum())
         out[name + '_unmet_kj'] = float(np.sum(o['engine_power_deficit_w'] * o['dt_s'])) / 1e3
         if name == 'udds':
