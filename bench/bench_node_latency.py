@@ -581,16 +581,9 @@ def paced_cost(node, given, period_s):
     Returns medians and p99 (``paced_*``); the stamps restart far ahead, a new segment.
     """
     clock = time.perf_counter_ns
+    import node_trace
     marks = []
-    wrapped = []
-    for pub in node.publishers:
-        real = pub.publish
-
-        def publish(msg, real=real):
-            real(msg)
-            marks.append(clock())
-        pub.publish = publish
-        wrapped.append((pub, real))
+    undo = node_trace.wrap_outputs(node, lambda topic, duration: marks.append(clock()))
     cpu, first, last = [], [], []
     try:
         for m in given:
@@ -603,8 +596,7 @@ def paced_cost(node, given, period_s):
                 first.append((marks[0] - t0) / 1e3)
                 last.append((marks[-1] - t0) / 1e3)
     finally:
-        for pub, real in wrapped:
-            pub.publish = real
+        undo()
     skip = len(given) // 10
     out = {'paced_period_s': period_s, 'paced_samples': len(given) - skip}
     for name, a in (('cpu', cpu), ('to_first_publish', first), ('to_last_publish', last)):

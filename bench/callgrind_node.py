@@ -31,7 +31,8 @@ CONFIGS = ('icev_compact', 'bev_compact', 'hev_parallel', 'hev_series', 'ebike')
 DEFAULT_OUT = os.path.join(HERE, 'results', 'node_callgrind.json')
 
 
-PARTS = ('callback', 'read', 'step', 'model', 'outputs', 'publish', 'publish_handle', 'relay_publish')
+PARTS = ('callback', 'read', 'step', 'model', 'outputs', 'publish', 'publish_handle',
+         'relay_publish')
 
 
 def _publish_all(items):
@@ -70,17 +71,7 @@ def _parts(node, msgs, n):
     def model(s):
         core.est.step(s.header.stamp.sec + s.header.stamp.nanosec * 1e-9, s.value, 0.0, None)
 
-    captured = []
-    real = {pub: pub.publish for pub, _ in node._float_outs}
-    if node.battery_pub is not None:
-        real[node.battery_pub] = node.battery_pub.publish
-    for pub in real:
-        pub.publish = (lambda p: lambda data: captured.append((p, data)))(pub)
     node._on_speed(msgs[0])
-    for pub, fn in real.items():
-        pub.publish = fn
-    out = list(captured)
-    handles = [(pub.handle, data) for pub, data in out]
     relay_pub = node.create_publisher(Float64, 'energy/relay_power', 10)
     last = core.last_outputs
 
@@ -90,6 +81,11 @@ def _parts(node, msgs, n):
         if b is not None:
             data.append(node._battery_message(base, b))
         return data
+
+    pubs = [pub for pub, _ in node._float_outs] + (
+        [node.battery_pub] if node.battery_pub is not None else [])
+    out = list(zip(pubs, outputs(None)))
+    handles = [(pub.handle, data) for pub, data in out]
 
     return {
         'read': (read, [(m,) for m in msgs[1:n + 1]]),

@@ -132,26 +132,97 @@ def _wrap_speed(trace, sub, callback):
     sub.callback = traced
 
 
-def _wrap_publishers(trace, pubs):
+class AfterPublish:
+    """A publisher handle stand-in calling ``after(index, duration_ns)`` after each publish.
+
+    The estimator node publishes its outputs through the publishers' handles
+    (``EstimatorNode._send``: ``with handle: handle.publish_raw(data)``), not through
+    ``Publisher.publish``; a benchmark observes them by putting these in its handle lists
+    (:func:`wrap_outputs`).
+    """
+
+    __slots__ = ('_handle', '_after', '_index')
+
+    def __init__(self, handle, after, index):
+        self._handle, self._after, self._index = handle, after, index
+
+    def __enter__(self):
+        return self._handle.__enter__()
+
+    def __exit__(self, *exc):
+        return self._handle.__exit__(*exc)
+
+    def publish_raw(self, data):
+        """``publish_raw`` of the real handle, then ``after``."""
+        t0 = time.time_ns()
+        self._handle.publish_raw(data)
+        self._after(self._index, time.time_ns() - t0)
+
+    def publish(self, msg):
+        """``publish`` of the real handle, then ``after``."""
+        t0 = time.time_ns()
+        self._handle.publish(msg)
+        self._after(self._index, time.time_ns() - t0)
+
+
+def wrap_outputs(node, after):
+    """Call ``after(topic, duration_ns)`` after every publish of ``node``; returns an undo.
+
+    The estimator's handle lists (:class:`AfterPublish`) when it has them, and
+    ``Publisher.publish`` of every other publisher (the relay, ``/diagnostics``, a node of
+    an older tree that publishes through ``Publisher.publish``).
+    """
+    undo = []
+    handled = set()
+    if hasattr(node, '_float_handles'):
+        saved = (node._float_handles, node._battery_handle, node._all_handles)
+        topics = {pub.handle: pub.topic_name for pub in node.publishers}
+
+        def wrap(h):
+            return AfterPublish(h, after, topics[h]) if h is not None else None
+        node._float_handles = [wrap(h) for h in saved[0]]
+        node._battery_handle = wrap(saved[1])
+        node._all_handles = [wrap(h) for h in saved[2]]
+        handled = set(saved[2])
+
+        def restore():
+            node._float_handles, node._battery_handle, node._all_handles = saved
+        undo.append(restore)
+    for pub in node.publishers:
+        if pub.handle in handled:
+            continue
+        real = pub.publish
+
+        def publish(msg, real=real, topic=pub.topic_name):
+            t0 = time.time_ns()
+            real(msg)
+            after(topic, time.time_ns() - t0)
+        pub.publish = publish
+        undo.append(lambda pub=pub, real=real: setattr(pub, 'publish', real))
+
+    def undo_all():
+        for fn in undo:
+            fn()
+    return undo_all
+
+
+def _wrap_publishers(trace, node):
     """Stamp the end of every publish: time, topic index, callback index, duration."""
     lists = trace.lists
     t_list, top, cb, dur = (lists[k].append for k in ('pub_t', 'pub_topic', 'pub_cb',
                                                       'pub_dur'))
     clock = time.time_ns
-    for pub in pubs:
-        i = len(trace.topics)
+    index = {}
+    for pub in node.publishers:
+        index[pub.topic_name] = len(trace.topics)
         trace.topics.append(pub.topic_name)
-        real = pub.publish
 
-        def publish(msg, real=real, i=i):
-            t0 = clock()
-            real(msg)
-            t1 = clock()
-            t_list(t1)
-            top(i)
-            cb(trace.n_cb)
-            dur(t1 - t0)
-        pub.publish = publish
+    def after(topic, duration):
+        t_list(clock())
+        top(index[topic])
+        cb(trace.n_cb)
+        dur(duration)
+    wrap_outputs(node, after)
 
 
 def _wrap_timers(trace, timers):
@@ -218,7 +289,7 @@ def install(path, executor, node, speed_sub=None, callback=None, timers=None, es
     sub = speed_sub if speed_sub is not None else node._speed_sub
     _wrap_dispatch(trace, executor, sub)
     _wrap_speed(trace, sub, callback if callback is not None else node._on_speed)
-    _wrap_publishers(trace, list(node.publishers))
+    _wrap_publishers(trace, node)
     _wrap_timers(trace, list(node.timers) if timers is None else timers)
     core = getattr(node, 'core', None)
     if est is not None or core is not None:

@@ -23,6 +23,7 @@ import argparse
 import bisect
 import gc
 import math
+import operator
 import os
 import sys
 import time
@@ -67,23 +68,11 @@ DEFER_WINDOW_S = 0.2
 __all__ = ['EstimatorNode', 'StartupError', 'build_node', 'main']
 
 
-def _data(msg):
-    return msg.data
-
-
-def _twist_x(msg):
-    return msg.twist.linear.x
-
-
-def _odometry_x(msg):
-    return msg.twist.twist.linear.x
-
-
-def _sample_value(sample):
-    return sample.value
-
-
-SPEED_OF = {'float64': _data, 'twist': _twist_x, 'odometry': _odometry_x}
+_data = operator.attrgetter('data')
+_sample_value = operator.attrgetter('value')
+# message -> speed value (C attribute getters: no Python frame of ours per sample)
+SPEED_OF = {'float64': _data, 'twist': operator.attrgetter('twist.linear.x'),
+            'odometry': operator.attrgetter('twist.twist.linear.x')}
 
 
 def _battery_point(values):
@@ -215,6 +204,13 @@ class EstimatorNode(Node):
         # per topic in publishing order: (publisher, whether it is a cumulative total)
         self._float_pack = ros_msgs.float64_packer()
         self._float_outs = [(self.pubs[t], t in TOTAL_TOPICS) for t in core.float_topics]
+        # what the per-sample path publishes through: the publishers' handles (rclpy's C++
+        # publisher objects), in the same order; see _send
+        self._float_handles = [pub.handle for pub, _ in self._float_outs]
+        self._battery_handle = (self.battery_pub.handle if self.battery_pub is not None
+                                else None)
+        self._all_handles = self._float_handles + (
+            [self._battery_handle] if self._battery_handle is not None else [])
         self._clock_handle = self.get_clock().handle
         self.get_logger().info(
             f'{core.cfg["vehicle.name"]} ({core.powertrain.kind}): publishing '
@@ -264,7 +260,7 @@ class EstimatorNode(Node):
             read = self._read_speed
             if read is not None:                 # serialised bytes (node.raw_speed)
                 msg = read(msg)
-            t = self._stamp_of(msg)
+            t = ros_msgs.header_stamp_s(msg) if self._use_stamp else None
             # this sample's outputs first; then any backlog waiting behind it (the inputs
             # waiting are placed after this sample anyway, see _waiting_inputs)
             self._speed_one(msg, t, self.now_s())
@@ -368,9 +364,10 @@ class EstimatorNode(Node):
     def _speed_one(self, msg, t, now):
         """One speed sample: step, publish its outputs, then the sample's bookkeeping."""
         v = float(self._speed_of(msg))
-        stamp = msg.header.stamp if t is not None else None
         if t is None:
-            t = now
+            stamp, t = None, now
+        else:
+            stamp = msg.header.stamp
         core = self.core
         r = core.step_speed(v, t, now)
         if r is None:
@@ -422,28 +419,47 @@ class EstimatorNode(Node):
 
         Every message of the interval is serialised first and then they are published back
         to back in the order of docs/ros.md, so the last output leaves right after the
-        first (nothing but the publishes in between). ``battery``: the tuple of
-        :meth:`EstimatorCore.battery_point` or None. The cumulative energies and
+        first (nothing but the publishes in between, see :meth:`_send`). ``battery``: the
+        tuple of :meth:`EstimatorCore.battery_point` or None. The cumulative energies and
         battery/state only on every ``node.totals_every_n``-th interval (default every one).
         """
         self._intervals += 1
         self._last_stamp = stamp
-        full = self._totals_every <= 1 or self._intervals % self._totals_every == 0
         pack = self._float_pack or _float64_message
-        msgs = [(pub, pack(x)) for (pub, total), x in zip(self._float_outs, row)
-                if full or not total]
-        state = None
-        if full and battery is not None and self.battery_pub is not None:
-            state = self._battery_message(stamp, battery)
-            self._stepped_since_diag = True
-        for pub, data in msgs:
-            pub.publish(data)
-        if state is not None:
-            self.battery_pub.publish(state)
+        if self._totals_every <= 1 or self._intervals % self._totals_every == 0:
+            out = [pack(x) for x in row]
+            handles = self._float_handles
+            if battery is not None and self._battery_handle is not None:
+                out.append(self._battery_message(stamp, battery))
+                handles = self._all_handles
+                self._stepped_since_diag = True
+        else:
+            kept = [(h, x) for h, (_, total), x in
+                    zip(self._float_handles, self._float_outs, row) if not total]
+            handles = [h for h, _ in kept]
+            out = [pack(x) for _, x in kept]
+        self._send(handles, out)
+
+    @staticmethod
+    def _send(handles, messages):
+        """Publish ``messages[i]`` (CDR bytes or a message object) on ``handles[i]``, in order.
+
+        What ``Publisher.publish`` does minus its Python layer (a call, the ``handle``
+        property and two ``isinstance`` per message, some 2 500 instructions a topic): the
+        handle is held while publishing (``with handle``, as rclpy does, so it cannot be
+        destroyed meanwhile), bytes go to ``publish_raw``, message objects to ``publish``
+        (the types are the publishers' own by construction).
+        """
+        for handle, data in zip(handles, messages):
+            with handle:
+                if data.__class__ is bytes:
+                    handle.publish_raw(data)
+                else:
+                    handle.publish(data)
 
     def _publish_battery(self, stamp, point):
         """Publish battery/state of the :meth:`EstimatorCore.battery_point` ``point``."""
-        self.battery_pub.publish(self._battery_message(stamp, point))
+        self._send([self._battery_handle], [self._battery_message(stamp, point)])
 
     def _battery_message(self, stamp, point):
         """battery/state of ``point`` at ``stamp``: packed CDR bytes, else a message object.
@@ -456,7 +472,8 @@ class EstimatorNode(Node):
         health = HEALTH[health]
         packer = self._battery_packer
         if packer is not None:             # bytes straight from the values
-            data = packer.pack_point(stamp, soc, voltage_v, current_a, capacity_ah, health)
+            data = packer.pack_fields(stamp, ros_msgs.battery_point_fields(
+                soc, voltage_v, current_a, capacity_ah, health))
             if data is not None:
                 return data
         values = dict(soc=soc, voltage_v=voltage_v, current_a=current_a,

@@ -54,13 +54,7 @@ def test_outputs_leave_before_the_sample_bookkeeping(ctx):
     try:
         log = []
 
-        def logged(real, name):
-            def publish(msg):
-                log.append(name)
-                real(msg)
-            return publish
-        for pub in node.publishers:
-            pub.publish = logged(pub.publish, pub.topic_name)
+        _log_outputs(node, log)
         finish = node.core.finish_speed
         node.core.finish_speed = lambda r: (log.append('finish'), finish(r))
         for k in range(3):
@@ -115,10 +109,10 @@ def test_stamps_read_from_bytes_make_the_same_battery_state(ctx):
     node = _node(ctx, 'bev_compact')
     try:
         sent = []
-        real = node.battery_pub.publish
-        node.battery_pub.publish = lambda msg: (sent.append(msg), real(msg))
+        data = _log_outputs(node, [])
         node._on_speed(_twist_bytes(1000.0, 10.0))
         node._on_speed(_twist_bytes(1000.013, 10.5))
+        sent = [d for topic, d in data if topic == '/battery/state']
         out = deserialize_message(sent[-1], BatteryState) if isinstance(sent[-1], bytes) \
             else sent[-1]
         st = ros_msgs.s_to_stamp(1000.013)
@@ -145,16 +139,49 @@ def test_measured_inputs_are_looked_up_once_they_arrive():
     assert c.measured(5.0) == {}
 
 
+class _Logged:
+    """A publisher handle that notes its topic (and the data) when it publishes."""
+
+    def __init__(self, handle, topic, log, data):
+        self.handle, self.topic, self.log, self.data = handle, topic, log, data
+
+    def __enter__(self):
+        return self.handle.__enter__()
+
+    def __exit__(self, *exc):
+        return self.handle.__exit__(*exc)
+
+    def publish_raw(self, data):
+        self.log.append(self.topic)
+        self.data.append((self.topic, data))
+        self.handle.publish_raw(data)
+
+    def publish(self, msg):
+        self.log.append(self.topic)
+        self.data.append((self.topic, msg))
+        self.handle.publish(msg)
+
+
+def _log_outputs(node, log, data=None):
+    """Note every output the node publishes (topic in ``log``, (topic, data) in ``data``)."""
+    topics = {pub.handle: pub.topic_name for pub in node.publishers}
+    data = [] if data is None else data
+
+    def logged(h):
+        return None if h is None else _Logged(h, topics[h], log, data)
+    node._float_handles = [logged(h) for h in node._float_handles]
+    node._battery_handle = logged(node._battery_handle)
+    node._all_handles = [logged(h) for h in node._all_handles]
+    return data
+
+
 def test_every_output_is_serialised_before_the_first_publish(ctx):
     """One interval: all messages packed first, then published back to back in order."""
     for config in ('ebike', 'icev_compact'):
         node = _node(ctx, config)
         try:
             log = []
-            for pub in node.publishers:
-                real = pub.publish
-                pub.publish = (lambda real, name: lambda m: (log.append(name), real(m)))(
-                    real, pub.topic_name)
+            _log_outputs(node, log)
             pack = node._float_pack
             node._float_pack = lambda x: (log.append('pack'), pack(x))[1]
             battery = node._battery_message

@@ -3,7 +3,9 @@
 Generic on purpose (the CAN bridge reuses them): nothing here knows about a powertrain.
 Standard message types only (DESIGN.md).
 """
+import functools
 import math
+import operator
 import struct
 
 from builtin_interfaces.msg import Time
@@ -91,48 +93,65 @@ def speed_of(msg):
     return float(twist.linear.x)
 
 
-class SpeedSample:
+_tuple_new = tuple.__new__
+
+
+class SpeedSample(tuple):
     """A speed message read from its serialised bytes: ``header.stamp`` (or no header), value.
 
     Stands in for the message object where the estimator uses one (``header.stamp`` of
     TwistStamped/Odometry, absent for Float64), so :func:`header_stamp_s` works on it.
+    A tuple (header, value) whose fields are read by C item getters, made by the readers
+    with ``tuple.__new__``: no Python frame per sample for the object or its fields.
     """
 
-    __slots__ = ('header', 'value')
+    __slots__ = ()
+    header = property(operator.itemgetter(0))
+    value = property(operator.itemgetter(1))
 
-    def __init__(self, header, value):
-        self.header = header
-        self.value = value
-
-
-class _Header:
-    __slots__ = ('stamp',)
-
-    def __init__(self, stamp):
-        self.stamp = stamp
+    def __new__(cls, header, value):
+        """``SpeedSample(header, value)``."""
+        return _tuple_new(cls, (header, value))
 
 
-class Stamp:
+class _Header(tuple):
+    __slots__ = ()
+    stamp = property(operator.itemgetter(0))
+
+
+class Stamp(tuple):
     """A header stamp read from serialised bytes: ``sec``, ``nanosec`` (like builtin Time).
 
     Four times cheaper to make than a ``builtin_interfaces/Time`` message (no message
     class machinery); :func:`as_time` turns it into one where a message field needs it.
+    Compares equal to any stamp with the same ``sec`` and ``nanosec`` (a Time message too).
     """
 
-    __slots__ = ('sec', 'nanosec')
+    __slots__ = ()
+    sec = property(operator.itemgetter(0))
+    nanosec = property(operator.itemgetter(1))
 
-    def __init__(self, sec, nanosec):
-        self.sec = sec
-        self.nanosec = nanosec
+    def __new__(cls, sec, nanosec):
+        """``Stamp(sec, nanosec)``."""
+        return _tuple_new(cls, (sec, nanosec))
 
     def __eq__(self, other):
         return (getattr(other, 'sec', None), getattr(other, 'nanosec', None)) == \
-            (self.sec, self.nanosec)
+            (self[0], self[1])
+
+    def __ne__(self, other):
+        return not self == other
 
     __hash__ = None
 
     def __repr__(self):
-        return f'Stamp(sec={self.sec}, nanosec={self.nanosec})'
+        return f'Stamp(sec={self[0]}, nanosec={self[1]})'
+
+
+def _speed_sample(sec, nsec, value):
+    """The :class:`SpeedSample` of a stamped message (three C calls, no Python frame)."""
+    return _tuple_new(SpeedSample, (_tuple_new(_Header, (_tuple_new(Stamp, (sec, nsec)),)),
+                                    value))
 
 
 def as_time(stamp):
@@ -142,6 +161,7 @@ def as_time(stamp):
 
 _U32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
+_STAMP_LEN = struct.Struct('<iII')      # stamp, then the frame_id length (CDR offset 4..16)
 _F64 = struct.Struct('<d')
 _ODOM_POSE_BYTES = 8 * (3 + 4 + 36)     # PoseWithCovariance: position, orientation, covariance
 
@@ -158,20 +178,21 @@ def _after_string(data, pos):
 
 
 def _read_float64(data):
-    return SpeedSample(None, _F64.unpack_from(data, 4)[0])
+    return _tuple_new(SpeedSample, (None, _F64.unpack_from(data, 4)[0]))
 
 
 def _read_twist_stamped(data):
-    sec, nsec = _STAMP.unpack_from(data, 4)
-    pos = _align(_after_string(data, 8), 8)                      # twist.linear.x
-    return SpeedSample(_Header(Stamp(sec, nsec)), _F64.unpack_from(data, 4 + pos)[0])
+    # payload: stamp (0..8), frame_id (uint32 length with NUL at 8, chars from 12), then
+    # twist.linear.x 8-aligned: _align(_after_string(data, 8), 8) written out
+    sec, nsec, n = _STAMP_LEN.unpack_from(data, 4)
+    return _speed_sample(sec, nsec, _F64.unpack_from(data, 4 + ((19 + n) & -8))[0])
 
 
 def _read_odometry(data):
     sec, nsec = _STAMP.unpack_from(data, 4)
     pos = _after_string(data, _after_string(data, 8))            # frame_id, child_frame_id
     pos = _align(pos, 8) + _ODOM_POSE_BYTES                      # twist.twist.linear.x
-    return SpeedSample(_Header(Stamp(sec, nsec)), _F64.unpack_from(data, 4 + pos)[0])
+    return _speed_sample(sec, nsec, _F64.unpack_from(data, 4 + pos)[0])
 
 
 _READERS = {'float64': _read_float64, 'twist': _read_twist_stamped, 'odometry': _read_odometry}
@@ -307,26 +328,42 @@ def battery_fields(*, soc=None, voltage_v=None, current_a=None, capacity_ah=None
 
 def battery_point_fields(soc, voltage_v, current_a, capacity_ah, health=None,
                          design_capacity_ah=None, status=None, current_eps_a=1e-3):
-    """:func:`battery_fields` with positional arguments (the node's per-sample path)."""
-    pct = _f32(soc)
+    """:func:`battery_fields` with positional arguments (the node's per-sample path).
+
+    The float32 rule of :func:`_f32` written out per field and the message constants read
+    once at import (``BatteryState.POWER_SUPPLY_*`` are properties of the message's
+    metaclass: a Python call each): this runs once per interval.
+    """
+    isfinite = math.isfinite
     if status is None:
-        if current_a is None or not math.isfinite(current_a):
-            status = BatteryState.POWER_SUPPLY_STATUS_UNKNOWN
+        if current_a is None or not isfinite(current_a):
+            status = _STATUS_UNKNOWN
         elif current_a > current_eps_a:
-            status = BatteryState.POWER_SUPPLY_STATUS_DISCHARGING
+            status = _STATUS_DISCHARGING
         elif current_a < -current_eps_a:
-            status = BatteryState.POWER_SUPPLY_STATUS_CHARGING
+            status = _STATUS_CHARGING
         else:
-            status = BatteryState.POWER_SUPPLY_STATUS_NOT_CHARGING
+            status = _STATUS_NOT_CHARGING
+    pct = NAN if soc is None or not isfinite(soc) else float(soc)
     if health is None:
-        health = (BatteryState.POWER_SUPPLY_HEALTH_GOOD if math.isfinite(pct)
-                  else BatteryState.POWER_SUPPLY_HEALTH_UNKNOWN)
-    return (_f32(voltage_v),
-            NAN if current_a is None or not math.isfinite(current_a) else -float(current_a),
-            _f32(soc * capacity_ah) if soc is not None and capacity_ah is not None else NAN,
-            _f32(capacity_ah),
-            _f32(design_capacity_ah if design_capacity_ah is not None else capacity_ah),
-            pct, status, health)
+        health = _HEALTH_GOOD if pct == pct else _HEALTH_UNKNOWN
+    if capacity_ah is None or not isfinite(capacity_ah):
+        cap = NAN
+    else:
+        cap = float(capacity_ah)
+    design = cap if design_capacity_ah is None else _f32(design_capacity_ah)
+    charge = _f32(soc * capacity_ah) if soc is not None and capacity_ah is not None else NAN
+    return (NAN if voltage_v is None or not isfinite(voltage_v) else float(voltage_v),
+            NAN if current_a is None or not isfinite(current_a) else -float(current_a),
+            charge, cap, design, pct, status, health)
+
+
+_STATUS_UNKNOWN = BatteryState.POWER_SUPPLY_STATUS_UNKNOWN
+_STATUS_DISCHARGING = BatteryState.POWER_SUPPLY_STATUS_DISCHARGING
+_STATUS_CHARGING = BatteryState.POWER_SUPPLY_STATUS_CHARGING
+_STATUS_NOT_CHARGING = BatteryState.POWER_SUPPLY_STATUS_NOT_CHARGING
+_HEALTH_GOOD = BatteryState.POWER_SUPPLY_HEALTH_GOOD
+_HEALTH_UNKNOWN = BatteryState.POWER_SUPPLY_HEALTH_UNKNOWN
 
 
 def fill_battery_state(m, stamp, **values):
@@ -349,7 +386,8 @@ def float64_packer():
 
     ``Publisher.publish`` takes serialised bytes as well as message objects; packing the
     12 bytes with :mod:`struct` skips building the C message from the Python object and
-    serialising it (about a third of a Float64 publish). The packer is only returned when
+    serialising it (about a third of a Float64 publish). A ``functools.partial`` of the
+    struct's pack: calling it runs no Python frame. The packer is only returned when
     its bytes equal what the middleware's own serialiser produces for a few values
     (``rclpy.serialization.serialize_message``), so another encoding is never sent; None
     means: publish message objects.
@@ -364,7 +402,7 @@ def float64_packer():
                 return None
     except Exception:  # noqa: BLE001 - no type support / serialiser: use messages
         return None
-    return lambda x: pack(head, x)
+    return functools.partial(pack, head)
 
 
 def _text(v):
