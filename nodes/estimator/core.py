@@ -454,7 +454,8 @@ class EstimatorCore:
         self.period['samples'] += 1
         if slope is None:
             self.period['no_slope'] += 1
-        return finite, 0.0 if slope is None else slope, self.measured(now_s)
+        return finite, 0.0 if slope is None else slope, (self.measured(now_s)
+                                                         if self._measured_live else {})
 
     def _step_failed(self, exc):
         self.period['errors'] += 1

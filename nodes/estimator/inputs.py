@@ -88,7 +88,10 @@ class InputCache:
     def get(self, name, now_s):
         """Latest value of ``name`` if fresh at ``now_s``, else None."""
         st = self.inputs[name]
-        return st.value if st.fresh(now_s) else None
+        t = st.stamp_s                   # InputStats.fresh written out (once per sample)
+        if t is None:
+            return None
+        return st.value if -1e-9 <= now_s - t <= st.timeout_s else None
 
     def fresh_values(self, now_s, names=None):
         """Dict name -> value of the inputs fresh at ``now_s``."""
