@@ -132,64 +132,22 @@ def _wrap_speed(trace, sub, callback):
     sub.callback = traced
 
 
-class AfterPublish:
-    """A publisher handle stand-in calling ``after(index, duration_ns)`` after each publish.
-
-    The estimator node publishes its outputs through the publishers' handles
-    (``EstimatorNode._send``: ``with handle: handle.publish_raw(data)``), not through
-    ``Publisher.publish``; a benchmark observes them by putting these in its handle lists
-    (:func:`wrap_outputs`).
-    """
-
-    __slots__ = ('_handle', '_after', '_index')
-
-    def __init__(self, handle, after, index):
-        self._handle, self._after, self._index = handle, after, index
-
-    def __enter__(self):
-        return self._handle.__enter__()
-
-    def __exit__(self, *exc):
-        return self._handle.__exit__(*exc)
-
-    def publish_raw(self, data):
-        """``publish_raw`` of the real handle, then ``after``."""
-        t0 = time.time_ns()
-        self._handle.publish_raw(data)
-        self._after(self._index, time.time_ns() - t0)
-
-    def publish(self, msg):
-        """``publish`` of the real handle, then ``after``."""
-        t0 = time.time_ns()
-        self._handle.publish(msg)
-        self._after(self._index, time.time_ns() - t0)
-
-
 def wrap_outputs(node, after):
     """Call ``after(topic, duration_ns)`` after every publish of ``node``; returns an undo.
 
-    The estimator's handle lists (:class:`AfterPublish`) when it has them, and
-    ``Publisher.publish`` of every other publisher (the relay, ``/diagnostics``, a node of
-    an older tree that publishes through ``Publisher.publish``).
+    The estimator's ``observe_publishes`` for its outputs (published through the
+    publishers' handles) when it has it, and ``Publisher.publish`` of every other publisher
+    (the relay, ``/diagnostics``, a node of an older tree).
     """
     undo = []
-    handled = set()
-    if hasattr(node, '_float_handles'):
-        saved = (node._float_handles, node._battery_handle, node._all_handles)
-        topics = {pub.handle: pub.topic_name for pub in node.publishers}
-
-        def wrap(h):
-            return AfterPublish(h, after, topics[h]) if h is not None else None
-        node._float_handles = [wrap(h) for h in saved[0]]
-        node._battery_handle = wrap(saved[1])
-        node._all_handles = [wrap(h) for h in saved[2]]
-        handled = set(saved[2])
-
-        def restore():
-            node._float_handles, node._battery_handle, node._all_handles = saved
-        undo.append(restore)
+    observed = set()
+    if hasattr(node, 'observe_publishes'):
+        undo.append(node.observe_publishes(lambda topic, data, dur: after(topic, dur)))
+        observed = {pub.topic_name for pub, _ in node._float_outs}
+        if node.battery_pub is not None:
+            observed.add(node.battery_pub.topic_name)
     for pub in node.publishers:
-        if pub.handle in handled:
+        if pub.topic_name in observed:
             continue
         real = pub.publish
 

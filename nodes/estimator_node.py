@@ -94,6 +94,31 @@ def _take(sub):
         return None
 
 
+class _ObservedHandle:
+    """A publisher handle that reports each publish (:meth:`EstimatorNode.observe_publishes`)."""
+
+    __slots__ = ('_handle', '_topic', '_after')
+
+    def __init__(self, handle, topic, after):
+        self._handle, self._topic, self._after = handle, topic, after
+
+    def __enter__(self):
+        return self._handle.__enter__()
+
+    def __exit__(self, *exc):
+        return self._handle.__exit__(*exc)
+
+    def publish_raw(self, data):
+        t0 = time.perf_counter_ns()
+        self._handle.publish_raw(data)
+        self._after(self._topic, data, time.perf_counter_ns() - t0)
+
+    def publish(self, msg):
+        t0 = time.perf_counter_ns()
+        self._handle.publish(msg)
+        self._after(self._topic, msg, time.perf_counter_ns() - t0)
+
+
 class EstimatorNode(Node):
     """The energy estimator node; call :meth:`setup` (or use :func:`build_node`)."""
 
@@ -456,6 +481,26 @@ class EstimatorNode(Node):
                     handle.publish_raw(data)
                 else:
                     handle.publish(data)
+
+    def observe_publishes(self, after):
+        """Call ``after(topic, data, duration_ns)`` after each publish of an output.
+
+        The outputs are published through the publishers' handles (:meth:`_send`), not
+        ``Publisher.publish``, so wrapping ``publish`` does not see them: a bag replay, a
+        test or a benchmark that counts or times the node's outputs installs this instead
+        (``data``: the CDR bytes or the message object published). Returns a function that
+        removes the observer. ``/diagnostics`` goes through ``Publisher.publish`` as before.
+        """
+        saved = (self._float_handles, self._battery_handle, self._all_handles)
+        topics = {pub.handle: pub.topic_name for pub in self.publishers}
+        made = {h: _ObservedHandle(h, topics[h], after) for h in saved[2]}
+        self._float_handles = [made[h] for h in saved[0]]
+        self._battery_handle = made.get(saved[1])
+        self._all_handles = [made[h] for h in saved[2]]
+
+        def remove():
+            self._float_handles, self._battery_handle, self._all_handles = saved
+        return remove
 
     def _publish_battery(self, stamp, point):
         """Publish battery/state of the :meth:`EstimatorCore.battery_point` ``point``."""

@@ -139,39 +139,14 @@ def test_measured_inputs_are_looked_up_once_they_arrive():
     assert c.measured(5.0) == {}
 
 
-class _Logged:
-    """A publisher handle that notes its topic (and the data) when it publishes."""
-
-    def __init__(self, handle, topic, log, data):
-        self.handle, self.topic, self.log, self.data = handle, topic, log, data
-
-    def __enter__(self):
-        return self.handle.__enter__()
-
-    def __exit__(self, *exc):
-        return self.handle.__exit__(*exc)
-
-    def publish_raw(self, data):
-        self.log.append(self.topic)
-        self.data.append((self.topic, data))
-        self.handle.publish_raw(data)
-
-    def publish(self, msg):
-        self.log.append(self.topic)
-        self.data.append((self.topic, msg))
-        self.handle.publish(msg)
-
-
 def _log_outputs(node, log, data=None):
     """Note every output the node publishes (topic in ``log``, (topic, data) in ``data``)."""
-    topics = {pub.handle: pub.topic_name for pub in node.publishers}
     data = [] if data is None else data
 
-    def logged(h):
-        return None if h is None else _Logged(h, topics[h], log, data)
-    node._float_handles = [logged(h) for h in node._float_handles]
-    node._battery_handle = logged(node._battery_handle)
-    node._all_handles = [logged(h) for h in node._all_handles]
+    def after(topic, sent, duration_ns):
+        log.append(topic)
+        data.append((topic, sent))
+    node.observe_publishes(after)
     return data
 
 

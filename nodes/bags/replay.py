@@ -68,6 +68,10 @@ class _Counter:
         finally:
             self.n += 1
 
+    def tick(self):
+        """Count a call made without this wrapper (an observed publish)."""
+        self.n += 1
+
 
 def node_type_params(connections):
     """``node.speed_type`` / ``node.slope_type`` matching the bag's message types."""
@@ -128,11 +132,17 @@ class Player:
         self.recorded = 0
         self.rec_counts = {}
         self.now_ns = 0
+        # the estimator publishes its outputs through the publishers' handles: counted by
+        # its observer; any other publisher (or node) by wrapping Publisher.publish
+        observed = {}
+        if hasattr(node, 'observe_publishes'):
+            node.observe_publishes(lambda topic, data, duration_ns: observed[topic].tick())
         for pub in node.publishers:
             topic = self.strip(pub.topic_name)
             if topic in SKIP_RECORD or topic.endswith('/transition_event'):
                 continue
             counter = _Counter(pub.publish)
+            observed[pub.topic_name] = counter
             pub.publish = counter
             msgtype = self._type_name(pub.msg_type)
             self.pub_counts[topic] = counter
