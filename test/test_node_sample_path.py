@@ -227,3 +227,58 @@ def test_battery_packer_ignores_the_serialisers_padding_garbage(monkeypatch):
         return bytes(data)
     monkeypatch.setattr(ser, 'serialize_message', wrong)
     assert ros_msgs.battery_state_packer(m) is None
+
+
+def _published(node, samples):
+    """(topic, message) of every output of ``samples``, in publishing order (decoded)."""
+    types = {pub.topic_name: pub.msg_type for pub in node.publishers}
+    out = []
+
+    def after(topic, data, duration_ns):
+        raw = data if isinstance(data, bytes) else bytes(serialize_message(data))
+        out.append((topic, deserialize_message(raw, types[topic])))
+    node.observe_publishes(after)
+    for t, v in samples:
+        node._on_speed(_twist_bytes(t, v))
+    return out
+
+
+def _fields(msg):
+    """Comparable values of a Float64 or BatteryState (NaN as a string)."""
+    values = []
+    for name in msg.get_fields_and_field_types():
+        x = getattr(msg, name)
+        if hasattr(x, 'get_fields_and_field_types'):
+            values.append(_fields(x))
+        else:
+            values.append(repr(x) if isinstance(x, float) else x)
+    return values
+
+
+def test_published_bytes_decode_to_the_messages_of_the_message_path(ctx, monkeypatch):
+    """The handle path's CDR bytes are the messages publishing objects would have sent."""
+    samples = [(300.0 + 0.01 * k, 4.0 + 0.7 * k + (3.0 if k % 3 else 0.0)) for k in range(6)]
+    for config in ('hev_series', 'bev_compact', 'icev_compact'):
+        node = _node(ctx, config)
+        try:
+            assert node._float_pack is not None
+            fast = _published(node, samples)
+            assert node._battery_packer is not None or not node.core.has_battery
+        finally:
+            node.destroy_node()
+        with monkeypatch.context() as m:       # message objects only (no packers)
+            m.setattr(ros_msgs, 'float64_packer', lambda: None)
+            m.setattr(ros_msgs, 'battery_state_packer', lambda msg: None)
+            node = _node(ctx, config)
+            try:
+                assert node._float_pack is None
+                slow = _published(node, samples)
+                assert node._battery_packer is None
+            finally:
+                node.destroy_node()
+        n = len(node.core.float_topics) + (1 if node.core.has_battery else 0)
+        assert len(fast) == len(slow) == n * (len(samples) - 1), config
+        assert [t for t, _ in fast] == [t for t, _ in slow]
+        assert [_fields(x) for _, x in fast] == [_fields(x) for _, x in slow], config
+        powers = [x.data for t, x in fast if t == '/energy/wheel_power']
+        assert len(set(powers)) > 1 and all(math.isfinite(p) for p in powers)
