@@ -13,6 +13,7 @@ import io
 import numpy as np
 
 from nodes.can import fixedcols
+from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
 from nodes.can.textlog import (
@@ -145,6 +146,7 @@ def _group(g, state, ntok_rows=None):
     data, good = g.hex_tokens(fields[d_at:])
     has = (dlc > 0) & ~remote
     ok &= good | ~has
+    ok &= ((ntok if ntok_rows is None else ntok_rows) > 0) | ~has   # no data column
     nbytes = np.where(has, ntok if ntok_rows is None else ntok_rows, 0)
     width = max(8, ntok)
     out = np.zeros((len(m), width), dtype=np.uint8)
@@ -194,6 +196,7 @@ def _tokens(lines, state):
         bus = np.ones(len(count), dtype=np.int64)
     ntok = np.clip(count - d_at, 0, 8)
     has = (dlc > 0) & ~remote
+    ok &= (ntok > 0) | ~has                 # python-can reads a data column that is not there
     data = np.zeros((len(count), 8), dtype=np.uint8)
     for k in range(8):
         use = has & (k < ntok)
@@ -314,15 +317,27 @@ def _prefix_layouts(lines, skip, state, parts, ok):
         if found is None:
             break
         prefix, at = found
-        # line length -> data tokens (0: no classic data line of this prefix)
-        table = np.zeros(at + 3 * _MAX_DATA + 1, dtype=np.int64)
+        # line length -> data tokens (-1: no classic data line of this prefix)
+        table = np.full(at + 3 * _MAX_DATA + 1, -1, dtype=np.int64)
         table[at - 1 + 3 * np.arange(1, _MAX_DATA + 1)] = np.arange(1, _MAX_DATA + 1)
+        table[at] = 0                           # no data: the prefix and its blanks
         ntok = table[np.minimum(length, len(table) - 1)]
-        fits = ntok > 0
+        fits = ntok >= 0
         idx = rows if fits.all() else rows[fits]
         ntok = ntok if len(idx) == len(rows) else ntok[fits]
         if len(idx) < fixedcols.MIN_ROWS:
             break
+        layout = _fixed_layout(prefix, state)
+        if layout is not None:
+            got = _fixed(lines, idx, ntok, layout, state)
+            parts.append(got[0])
+            if len(idx) == len(rows) and got[1].all():          # the whole block
+                ok[rows] = True
+                return rows[:0]
+            ok[idx[got[1]]] = True
+            left = ~ok[rows]
+            rows, length = rows[left], length[left]
+            continue
         width = at + _DATA_WIDTH
         mat = ts.gather(lines.buf, lines.start[idx], width)
         short = np.flatnonzero(ntok < _MAX_DATA)
@@ -354,3 +369,131 @@ def _fill_pairs(mat, rows, begin):
     for b in np.flatnonzero(np.bincount(begin)).tolist():
         sel = rows[begin == b]
         mat[sel, b:] = tail[:width - b]
+
+
+_U64 = np.uint64
+_ZEROS = _U64(0x3030303030303030)
+#: Fields of a line read by value in :func:`_fixed` (every byte checked by its parse).
+_VALUE_FIELDS = 'OTBIL'
+
+
+class _Layout(wc.TokenTemplate):
+    """A prefix layout of :func:`_fixed`: the template checks and the value columns."""
+
+    def __init__(self, prefix, spans, state, dot):
+        """Checks of ``prefix`` (the bytes before the data), its ``spans``, the time's dot."""
+        names = {i: name for name, i in state.columns.items()}
+        values = [i for i in range(len(spans)) if names.get(i) in _VALUE_FIELDS]
+        super().__init__(prefix, spans, values, [dot] if dot >= 0 else [])
+
+
+def _fixed_layout(prefix, state):
+    """:class:`_Layout` of a prefix, or None when its value columns are not plain numbers."""
+    c = state.columns
+    if not _classic_columns(state):
+        return None
+    spans = [m.span() for m in fixedcols._TOKEN.finditer(prefix)]
+    if len(spans) != c['D']:
+        return None
+    (ao, bo), (at_, bt), (ai, bi), (al, bl) = (spans[c[k]] for k in 'OTIL')
+    time_text = prefix[ao:bo]
+    dot = time_text.find(b'.')
+    n_int = dot if dot >= 0 else bo - ao
+    n_frac = bo - ao - n_int - 1 if dot >= 0 else 0
+    if not (time_text.replace(b'.', b'', 1).isdigit() and 1 <= n_int <= 16
+            and n_int + n_frac <= 18):
+        return None
+    if bt - at_ != 2 or not 1 <= bi - ai <= 8 or not 1 <= bl - al <= 2:
+        return None
+    if 'B' in c:
+        ab, bb = spans[c['B']]
+        if not 1 <= bb - ab <= 6:
+            return None
+    layout = _Layout(prefix, spans, state, ao + dot if dot >= 0 else -1)
+    layout.time = (ao, n_int, n_frac)
+    layout.type, layout.ident, layout.dlc = at_, (ai, bi), (al, bl)
+    layout.bus = spans[c['B']] if 'B' in c else None
+    return layout
+
+
+def _fixed(lines, rows, ntok, layout, state):
+    """Lines ``rows`` (``ntok`` data tokens each) of one prefix layout -> (FastRows, ok).
+
+    Each line is one gather of its window (the prefix and 8 data tokens) as 64-bit words: the
+    bytes the template fixes are compared a word at a time (with the blanks between the data
+    tokens inside the line), the other columns checked to be ASCII from ``'0'`` up, and
+    the value columns (time, type, bus, identifier, length) read from words at the
+    template's positions; the data tokens are two hex digits each, read through a pair
+    table. A line that fails any check is not ok (read by the paths after this one).
+    """
+    n = len(rows)
+    win = wc.line_windows(lines.buf, lines.start[rows], layout.width)
+    bad = layout.bad(win, ntok)
+    ok = bad == 0
+    # time offset [ms]: integer digits before the dot, fraction after it
+    ao, n_int, n_frac = layout.time
+    int_end = ao + n_int
+    if n_int <= 8:
+        value, good = wc.window_number(win, int_end, n_int)
+    else:
+        value, good = wc.window_number(win, int_end - 8, n_int - 8)
+        low, good2 = wc.window_number(win, int_end, 8)
+        value = value * _U64(10 ** 8) + low
+        good &= good2
+    ok &= good
+    if n_frac:
+        frac, good = wc.window_number(win, int_end + 1 + n_frac, n_frac)
+        ok &= good
+        value = value * _U64(10 ** n_frac) + frac
+    if (value[ok] >= _U64(2 ** 53)).any():
+        stamp, good = ts.exact_quotient(value.astype(np.int64), n_frac)
+        ok &= good
+    else:
+        stamp = value.astype(np.float64) / 10.0 ** n_frac
+    kind = wc.word_at(win, layout.type).astype(np.uint16)
+    known = kind == _DT
+    if not known.all():
+        known |= np.isin(kind, _TYPE_CODES)
+    ok &= known
+    remote = kind == _RR
+    ai, bi = layout.ident
+    x = wc.word_at(win, bi - 8)
+    low = wc.LOW_BYTES[8 - (bi - ai)]
+    x = (x & ~low) | (_ZEROS & low)
+    n_pairs = (bi - ai + 1) // 2
+    pairs = np.empty((n_pairs, n), dtype=np.uint16)
+    pairs[...] = x.view(np.uint16).reshape(n, 4)[:, 4 - n_pairs:].T
+    ident = np.take(wc.HEX_PAIRS, pairs[0]).astype(np.uint32)
+    seen = ident.copy()
+    for k in range(1, n_pairs):
+        byte = np.take(wc.HEX_PAIRS, pairs[k])
+        seen |= byte
+        ident = (ident << np.uint32(8)) | byte
+    ok &= (seen & np.uint32(0x100)) == 0
+    al, bl = layout.dlc
+    dlc, good = wc.small_number(win, al, bl)
+    ok &= good
+    if layout.bus is not None:
+        ab, bb = layout.bus
+        bus, good = wc.small_number(win, ab, bb) if bb - ab <= 2 \
+            else wc.window_number(win, bb, bb - ab)
+        ok &= good
+    else:
+        bus = np.ones(n, dtype=_U64)
+    # data: 8 tokens of two hex digits, 3 bytes apart from the prefix's end
+    out, good = layout.data(win, ntok)
+    ok &= good
+    data = out.view(_U64)[:, 0]
+    has = (dlc > 0) & ~remote
+    ok &= (ntok > 0) | ~has                 # python-can reads a data column that is not there
+    nbytes = np.where(has, ntok, 0)
+    data &= np.take(wc.LOW_BYTES, nbytes)
+    ext = np.full(n, bi - ai > 4)
+    dlc_out = np.minimum(nbytes, dlc.astype(np.int64))
+    start = state.start_time
+    if ok.all():
+        return fast_rows(rows, stamp / 1000 + start, ident, ext, dlc_out, out,
+                         is_remote=remote, channel=int_channels(bus)), ok
+    idx = np.flatnonzero(ok)
+    return fast_rows(rows[idx], stamp[idx] / 1000 + start, ident[idx], ext[idx], dlc_out[idx],
+                     out[idx], is_remote=remote[idx], channel=int_channels(bus[idx])), ok

@@ -10,9 +10,11 @@ speed, slope, cadence, heart rate) and
 2. identifies the response (H1) by its window inverse (H3) on the windows where the physics
    estimate is trustworthy: steady climbs (30 s mean grade ≥ :data:`CLIMB_GRADE`, where
    gravity dominates and drafting and wind matter little); at least :data:`MIN_WINDOWS` of
-   them or no use of the heart rate. With a calibration (``heart.*`` keys written by ``fit
-   ride`` from a power meter) the slope, time constant and drift are the calibration's and
-   only HR_rest (the day's offset) is re-identified on the climbs (:data:`MIN_REST_WINDOWS`);
+   them or no use of the heart rate; an intercept outside the physiological range is placed
+   by the population priors (H5, ``FUSION['prior']``) instead of refused. With a
+   calibration (``heart.*`` keys written by ``fit ride`` from a power meter) the slope, time
+   constant and drift are the calibration's and only HR_rest (the day's offset) is
+   re-identified on the climbs (:data:`MIN_REST_WINDOWS`);
    Coasted windows (cadence 0 on :data:`COAST_FRACTION` of the window: 0 W) are identification
    windows too;
 3. fuses per window by (H4) on the other windows: where the solo estimate is more than
@@ -21,6 +23,10 @@ speed, slope, cadence, heart rate) and
    constants were chosen by leave-one-ride-out over
    the validation rides (``docs/cycling.md``, "Heart rate as a second witness").
 
+The drafting/wind segment states (H6), the parameters' uncertainty in the witness's error
+and a two-sided fusion are options of ``fusion`` (off: they lost the leave-one-ride-out,
+``bench/heart_states_loro.py``).
+
 The fused estimate is reported beside the speed-based one (``heart_rate`` in the JSON,
 ``power_comparison`` of the fused series when a meter is present); the rider model itself
 runs on the speed-based estimate.
@@ -28,7 +34,8 @@ runs on the speed-based estimate.
 import numpy as np
 
 from energy_models.cycling_heart import (clean_heart_rate, fuse_power, heart_power, HeartModel,
-                                         identify_heart, refit_rest, window_heart)
+                                         HeartPrior, identify_heart, refit_rest,
+                                         segment_states, window_heart)
 
 CLIMB_GRADE = 0.03       # windows at this mean grade or steeper identify the witness
 MIN_WINDOWS = 10         # climbing windows needed to identify (H3) from the physics
@@ -36,8 +43,16 @@ MIN_REST_WINDOWS = 5     # climbing windows needed to re-identify HR_rest of a c
 COAST_FRACTION = 0.9     # a window coasted (cadence 0) this much of its time: known ~0 W
 SIGMA_FLOOR_W = 15.0     # smallest standard error granted to the witness [W]
 # (H4) constants, chosen by leave-one-ride-out (docs/cycling.md), without and with a calibration
-FUSION = dict(z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
-FUSION_CALIBRATED = dict(z=0.0, c_aero=0.05, sigma0_w=20.0, coast=True)
+# prior: strength of the (H5) priors (0: refuse an implausible intercept), always_prior: (H5)
+# on every ride, param_sd: the parameters' uncertainty in the witness's standard error,
+# seg_windows: (H6) segment length in windows (0: no states), sd_draft / sd_wind_mps: (H6)
+# priors, min_z: (H6) significance gate, fuse: (H4) after the states, z_up: two-sided (H4)
+# threshold (None: one-sided)
+STATES_OFF = dict(prior=0.0, always_prior=False, param_sd=False, seg_windows=0, sd_draft=0.2,
+                  sd_wind_mps=0.0, min_z=0.0, fuse=True, z_up=None)
+FUSION = dict(STATES_OFF, prior=1.0, z=0.0, c_aero=0.1, sigma0_w=10.0, coast=True)
+FUSION_CALIBRATED = dict(STATES_OFF, z=0.0, c_aero=0.05, sigma0_w=20.0, coast=True)
+FRAGMENT_PRIOR = None    # (H5) priors of a power meter's heart fit (None: refuse), see docs
 HEART_KEYS = ('heart.rest_bpm', 'heart.slope_w_per_bpm', 'heart.tau_s',
               'heart.drift_bpm_per_h', 'heart.rmse_w')
 
@@ -56,18 +71,21 @@ def model_from_config(values):
                       float(values.get('heart.rmse_w', SIGMA_FLOOR_W)), 0)
 
 
-def heart_fragment(t_s, dt_s, power_w, hr_bpm, window_s=30.0):
+def heart_fragment(t_s, dt_s, power_w, hr_bpm, window_s=30.0, prior='default'):
     """(``heart.*`` config keys, note) of (H3) fitted on a power meter's windows.
 
     Per-interval arrays; ({}, reason) when the heart rate is unusable or does not follow the
-    power.
+    power. ``prior`` a :class:`HeartPrior` of (H5) for an implausible intercept (None:
+    refused; 'default': :data:`FRAGMENT_PRIOR`).
     """
+    prior = FRAGMENT_PRIOR if prior == 'default' else prior
     hr, counts = clean_heart_rate(t_s, hr_bpm)
     if not counts['usable']:
         return {}, counts['reason']
     cover, hm, hs, tm = window_heart(t_s, dt_s, hr, window_s)
     pc, pm = _window_means(t_s, dt_s, power_w, window_s)
-    model, why = identify_heart(hm, hs, tm, np.where(pc >= 0.8 * window_s, pm, np.nan))
+    model, why = identify_heart(hm, hs, tm, np.where(pc >= 0.8 * window_s, pm, np.nan),
+                                prior=prior)
     if model is None:
         return {}, why
     d = model.as_dict()
@@ -77,13 +95,14 @@ def heart_fragment(t_s, dt_s, power_w, hr_bpm, window_s=30.0):
 
 def heart_witness(t_s, dt_s, estimated_w, speed_mps, slope_rad, hr_bpm, cda_m2, rho=1.2,
                   efficiency=0.976, window_s=30.0, calibration=None, fusion=None,
-                  cadence_radps=None):
+                  cadence_radps=None, heading=None):
     """(fused per-interval power [W] or None, report dict) of a ride run (module docstring).
 
     ``calibration`` is a :class:`HeartModel` from a power meter (``fit ride``) or None;
     ``fusion`` overrides :data:`FUSION` (:data:`FUSION_CALIBRATED` with a calibration);
     ``cadence_radps`` per interval (None: no sensor)
-    makes the coasted windows known-zero-power anchors when ``FUSION['coast']``.
+    makes the coasted windows known-zero-power anchors when ``FUSION['coast']``;
+    ``heading`` = (u_E, u_N) per interval (None: no positions) lets (H6) estimate a wind.
     """
     f = dict(FUSION if calibration is None else FUSION_CALIBRATED, **(fusion or {}))
     t = np.asarray(t_s, dtype=float)
@@ -123,16 +142,40 @@ def heart_witness(t_s, dt_s, estimated_w, speed_mps, slope_rad, hr_bpm, cda_m2, 
                          n >= MIN_REST_WINDOWS else 'calibration (too few climbs to '
                          're-identify HR_rest)')
     else:
-        model, why = identify_heart(hm, hs, tm, pp, climb, min_windows=MIN_WINDOWS)
+        prior = HeartPrior(strength=f['prior']) if f['prior'] > 0 else None
+        model, why = identify_heart(hm, hs, tm, pp, climb, min_windows=MIN_WINDOWS,
+                                    prior=prior, always_prior=f['always_prior'])
         if model is None:
             rep['reason'] = f'not identified: {why}'
             return None, rep
         rep['source'] = 'identified on the climbs and coasted windows (physics estimate)'
+        if model.regularised:
+            rep['source'] += ', with population priors (those windows span too little power)'
     rep['model'] = model.as_dict()
     ph = heart_power(hm, hs, tm, model)
     sigma = max(float(model.rmse_w) if np.isfinite(model.rmse_w) else 0.0, SIGMA_FLOOR_W)
-    fused_w, use = fuse_power(pp, ph, sigma, aero, full & ~climb, f['z'], f['c_aero'],
-                              f['sigma0_w'])
+    sig_w = model.sigma_w(hm, hs, tm, SIGMA_FLOOR_W) if f['param_sd'] else sigma
+    other = full & ~climb
+    base = pp
+    if f['seg_windows']:
+        hd = None
+        if heading is not None:
+            hd = tuple(_window_means(t, dt, np.asarray(h, dtype=float), window_s)[1]
+                       for h in heading)
+        _, vm = _window_means(t, dt, np.asarray(speed_mps, dtype=float), window_s)
+        base, deltas, winds = segment_states(pp, ph, sig_w, aero, vm, other,
+                                             int(f['seg_windows']), f['sd_draft'],
+                                             f['sd_wind_mps'], hd, f['min_z'])
+        rep['states'] = dict(segment_s=float(f['seg_windows'] * window_s),
+                             drafting=[round(float(x), 3) for x in deltas],
+                             wind_east_north_mps=[[round(float(a), 2), round(float(b), 2)]
+                                                  for a, b in winds])
+    if f['fuse']:
+        fused_w, use = fuse_power(base, ph, sig_w, aero, other, f['z'], f['c_aero'],
+                                  f['sigma0_w'], f['z_up'])
+    else:
+        fused_w, use = base, np.zeros(len(base), dtype=bool)
+    use = use | (other & np.isfinite(pp) & (np.abs(fused_w - pp) > 1e-9))
     k = np.floor((t - t[0]) / window_s).astype(int)
     ratio = np.where(use & (pp > 0), fused_w / np.where(pp > 0, pp, 1.0), 1.0)
     fused = est * ratio[k]
@@ -156,12 +199,13 @@ def split_heart_keys(items):
 
 
 def ride_heart(cfg, out, measured_w, window_s=30.0, heart_values=None, hr_bpm=None,
-               cadence_radps=None):
+               cadence_radps=None, heading=None):
     """(``heart_rate`` report, fused per-interval power or None) of an evaluated ride.
 
     ``cfg`` the vehicle config (CdA, air density, drivetrain efficiency), ``out`` the ride
     outputs, ``measured_w`` the power meter per interval (NaN: none; only scored, never used),
-    ``heart_values`` the ``heart.*`` keys of a calibration, ``hr_bpm`` per interval.
+    ``heart_values`` the ``heart.*`` keys of a calibration, ``hr_bpm`` per interval,
+    ``heading`` (u_E, u_N) per interval or None.
     """
     from nodes.rides.evaluate import compare_power
     cda = float(cfg['road_load.drag_coefficient']) * float(cfg['road_load.frontal_area_m2'])
@@ -170,7 +214,7 @@ def ride_heart(cfg, out, measured_w, window_s=30.0, heart_values=None, hr_bpm=No
                                float(cfg['road_load.air_density_kgpm3']),
                                float(cfg['vehicle.drivetrain_efficiency']), window_s,
                                model_from_config(heart_values or {}),
-                               cadence_radps=cadence_radps)
+                               cadence_radps=cadence_radps, heading=heading)
     if fused is not None and np.isfinite(measured_w).any():
         rep['power_comparison'] = compare_power(out['t_s'], out['dt_s'], fused, measured_w,
                                                 window_s)
@@ -185,8 +229,14 @@ def heart_text(rep):
         return f"heart rate not used: {rep['reason']}"
     m = rep['model']
     line = (f"heart rate ({rep['source']}: {m['slope_w_per_bpm']:.2f} W/bpm, tau "
-            f"{m['tau_s']:.0f} s, {m['rest_bpm']:.0f} bpm at 0 W, drift "
-            f"{m['drift_bpm_per_h']:+.1f} bpm/h): ")
+            f"{m['tau_s']:.0f} s, {m['rest_bpm']:.0f} bpm at 0 W"
+            + (f" ± {m['rest_sd_bpm']:.0f} (population priors)" if m.get('regularised') else '')
+            + f", drift {m['drift_bpm_per_h']:+.1f} bpm/h): ")
+    st = rep.get('states')
+    if st:
+        wind = max((float(np.hypot(*w)) for w in st['wind_east_north_mps']), default=0.0)
+        line += (f"drafting up to {100 * max(st['drafting'], default=0.0):.0f} %, wind up to "
+                 f"{wind:.1f} m/s on {st['segment_s'] / 60:.0f} min segments; ")
     if not rep['windows_heart']:
         return line + 'agrees with the speed-based estimate, not used'
     line += (f"used on {rep['windows_heart']} of {rep['windows']} windows "
@@ -212,7 +262,7 @@ def validation_columns(summary):
                 heart_reason=rep.get('reason'))
 
 
-def ride_fragment(ride, altitude_lag_s=None, window_s=30.0):
+def ride_fragment(ride, altitude_lag_s=None, window_s=30.0, prior='default'):
     """(``heart.*`` keys, note) of (H3) fitted on the power meter of a :class:`Ride`.
 
     What ``fit ride`` adds to its fragment (the fitted part of the ride): ``ride
@@ -229,7 +279,8 @@ def ride_fragment(ride, altitude_lag_s=None, window_s=30.0):
         dt.append(np.diff(prep.t_s[a:b]))
         p.append(prep.power_w[a + 1:b])
         hr.append(prep.heart_rate_bpm[a + 1:b])
-    return heart_fragment(*(np.concatenate(x) for x in (t, dt, p, hr)), window_s=window_s)
+    return heart_fragment(*(np.concatenate(x) for x in (t, dt, p, hr)), window_s=window_s,
+                          prior=prior)
 
 
 def add_heart_keys(fit, ride):
