@@ -132,26 +132,55 @@ def _wrap_speed(trace, sub, callback):
     sub.callback = traced
 
 
-def _wrap_publishers(trace, pubs):
+def wrap_outputs(node, after):
+    """Call ``after(topic, duration_ns)`` after every publish of ``node``; returns an undo.
+
+    The estimator's ``observe_publishes`` for its outputs (published through the
+    publishers' handles) when it has it, and ``Publisher.publish`` of every other publisher
+    (the relay, ``/diagnostics``, a node of an older tree).
+    """
+    undo = []
+    observed = set()
+    if hasattr(node, 'observe_publishes'):
+        undo.append(node.observe_publishes(lambda topic, data, dur: after(topic, dur)))
+        observed = {pub.topic_name for pub, _ in node._float_outs}
+        if node.battery_pub is not None:
+            observed.add(node.battery_pub.topic_name)
+    for pub in node.publishers:
+        if pub.topic_name in observed:
+            continue
+        real = pub.publish
+
+        def publish(msg, real=real, topic=pub.topic_name):
+            t0 = time.time_ns()
+            real(msg)
+            after(topic, time.time_ns() - t0)
+        pub.publish = publish
+        undo.append(lambda pub=pub, real=real: setattr(pub, 'publish', real))
+
+    def undo_all():
+        for fn in undo:
+            fn()
+    return undo_all
+
+
+def _wrap_publishers(trace, node):
     """Stamp the end of every publish: time, topic index, callback index, duration."""
     lists = trace.lists
     t_list, top, cb, dur = (lists[k].append for k in ('pub_t', 'pub_topic', 'pub_cb',
                                                       'pub_dur'))
     clock = time.time_ns
-    for pub in pubs:
-        i = len(trace.topics)
+    index = {}
+    for pub in node.publishers:
+        index[pub.topic_name] = len(trace.topics)
         trace.topics.append(pub.topic_name)
-        real = pub.publish
 
-        def publish(msg, real=real, i=i):
-            t0 = clock()
-            real(msg)
-            t1 = clock()
-            t_list(t1)
-            top(i)
-            cb(trace.n_cb)
-            dur(t1 - t0)
-        pub.publish = publish
+    def after(topic, duration):
+        t_list(clock())
+        top(index[topic])
+        cb(trace.n_cb)
+        dur(duration)
+    wrap_outputs(node, after)
 
 
 def _wrap_timers(trace, timers):
@@ -218,7 +247,7 @@ def install(path, executor, node, speed_sub=None, callback=None, timers=None, es
     sub = speed_sub if speed_sub is not None else node._speed_sub
     _wrap_dispatch(trace, executor, sub)
     _wrap_speed(trace, sub, callback if callback is not None else node._on_speed)
-    _wrap_publishers(trace, list(node.publishers))
+    _wrap_publishers(trace, node)
     _wrap_timers(trace, list(node.timers) if timers is None else timers)
     core = getattr(node, 'core', None)
     if est is not None or core is not None:
