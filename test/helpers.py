@@ -35,3 +35,55 @@ def write_can_log(path, messages):
         for msg in messages:
             writer.on_message_received(msg)
     return path
+
+
+#: Frame array fields compared between a reader and python-can's messages.
+CAN_FRAME_FIELDS = ('timestamp', 'arbitration_id', 'is_extended', 'dlc', 'data', 'is_error',
+                    'is_remote')
+
+
+def spy_fixed_path(monkeypatch, module):
+    """Spy on ``module._fixed`` (a text reader's fixed-offset path): the FastRows it read."""
+    taken = []
+    fixed = module._fixed
+
+    def spy(*args):
+        got = fixed(*args)
+        assert len(got[0].line) == int(got[1].sum())
+        taken.append(got[0])
+        return got
+    monkeypatch.setattr(module, '_fixed', spy)
+    return taken
+
+
+def fixed_path_count(taken):
+    """Lines the fixed-offset path read (:func:`spy_fixed_path`'s list)."""
+    return sum(len(r.line) for r in taken)
+
+
+def assert_frames_equal(got, want):
+    """Two frame arrays equal in every field of :data:`CAN_FRAME_FIELDS`."""
+    width = max(want.width, got.width)
+    want, got = want.widened(width), got.widened(width)
+    for field in CAN_FRAME_FIELDS:
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+
+
+def read_like_reference(path, want_msgs, want_bad):
+    """Read ``path`` with the product's reader and compare with python-can's reading.
+
+    ``want_msgs``: python-can's messages of the file, ``want_bad``: the line numbers its line
+    code rejects. Checks the bad-line count and numbers, every frame field and the channels;
+    returns (frames, channels, report).
+    """
+    from nodes.can import frames as frames_mod, logs
+    from nodes.can.logreport import LogReport
+    report = LogReport()
+    got, channels = logs.read_log_channels(path, report)
+    assert report.bad_lines == len(want_bad)
+    assert [b['line'] for b in report.bad] == want_bad[:len(report.bad)]
+    want = frames_mod.from_messages(want_msgs)
+    assert len(got) == len(want)
+    assert_frames_equal(got, want)
+    assert channels.tolist() == [m.channel for m in want_msgs]
+    return got, channels, report

@@ -13,28 +13,14 @@ can = pytest.importorskip('can')
 
 from nodes.can import asc, frames as frames_mod, logs  # noqa: E402
 from nodes.can.logreport import LogReport  # noqa: E402
-from helpers import write_can_log  # noqa: E402
-
-FIELDS = ('timestamp', 'arbitration_id', 'is_extended', 'dlc', 'data', 'is_error', 'is_remote')
+from helpers import (  # noqa: E402
+    assert_frames_equal, fixed_path_count, spy_fixed_path, write_can_log)
 
 
 @pytest.fixture
 def fixed_rows(monkeypatch):
     """List of the frames (FastRows) the fixed path read, per call."""
-    taken = []
-    fixed = asc._fixed
-
-    def spy(lines, rows, ntok, layout):
-        got = fixed(lines, rows, ntok, layout)
-        assert len(got[0].line) == int(got[1].sum())
-        taken.append(got[0])
-        return got
-    monkeypatch.setattr(asc, '_fixed', spy)
-    return taken
-
-
-def _count(fixed_rows):
-    return sum(len(r.line) for r in fixed_rows)
+    return spy_fixed_path(monkeypatch, asc)
 
 
 def _messages(seed, n):
@@ -51,13 +37,6 @@ def _messages(seed, n):
     return out
 
 
-def _assert_equal(got, want):
-    width = max(want.width, got.width)
-    want, got = want.widened(width), got.widened(width)
-    for field in FIELDS:
-        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
-
-
 def test_every_length_identifier_direction_and_channel_takes_the_fixed_path(
         tmp_path, fixed_rows):
     msgs = _messages(1, 1500)
@@ -65,10 +44,10 @@ def test_every_length_identifier_direction_and_channel_takes_the_fixed_path(
     report = LogReport()
     got, channels = logs.read_log_channels(path, report)
     want, want_channels = logs.read_log_channels(path, LogReport(), reader='python-can')
-    _assert_equal(got, want)
+    assert_frames_equal(got, want)
     assert channels.tolist() == want_channels.tolist() and set(channels.tolist()) == {0, 1}
     assert report.bad_lines == 0 and len(got) == 1500
-    assert _count(fixed_rows) > 0.95 * len(msgs)
+    assert fixed_path_count(fixed_rows) > 0.95 * len(msgs)
     dlc = np.concatenate([r.dlc for r in fixed_rows])
     ext = np.concatenate([r.is_extended for r in fixed_rows])
     assert sorted(set(dlc.tolist())) == list(range(9)) and ext.any() and not ext.all()
@@ -85,9 +64,9 @@ def test_remote_error_and_fd_frames_between_fixed_lines(tmp_path, fixed_rows):
     report = LogReport()
     got, _ = logs.read_log_channels(path, report)
     want, _ = logs.read_log_channels(path, LogReport(), reader='python-can')
-    _assert_equal(got, want)
+    assert_frames_equal(got, want)
     assert got.is_remote.sum() == 1 and got.is_error.sum() == 1 and report.bad_lines == 0
-    assert _count(fixed_rows) >= 597 * 0.95
+    assert fixed_path_count(fixed_rows) >= 597 * 0.95
 
 
 def test_damaged_lines_around_a_fixed_block_are_bad_lines_with_their_numbers(
@@ -127,8 +106,8 @@ def test_damaged_lines_around_a_fixed_block_are_bad_lines_with_their_numbers(
             continue
         if msg is not None:
             want.append(msg)
-    _assert_equal(got, frames_mod.from_messages(want))
-    assert _count(fixed_rows) >= 900 - len(damaged) - len(other) - 2 * 32
+    assert_frames_equal(got, frames_mod.from_messages(want))
+    assert fixed_path_count(fixed_rows) >= 900 - len(damaged) - len(other) - 2 * 32
 
 
 def test_the_last_line_past_the_window_and_no_final_newline(tmp_path, fixed_rows):
@@ -141,5 +120,5 @@ def test_the_last_line_past_the_window_and_no_final_newline(tmp_path, fixed_rows
     path.write_text(text[:cut].rstrip('\n'))                # the last frame line ends the file
     report = LogReport()
     got, _ = logs.read_log_channels(path, report)
-    assert report.bad_lines == 0 and _count(fixed_rows) == 100
+    assert report.bad_lines == 0 and fixed_path_count(fixed_rows) == 100
     assert got.data[-1].tolist() == [99, 0, 0, 0, 0, 0, 0, 0] and got.dlc[-1] == 1

@@ -11,29 +11,14 @@ import pytest
 
 can = pytest.importorskip('can')
 
-from nodes.can import candump, frames as frames_mod, logs  # noqa: E402
-from nodes.can.logreport import LogReport  # noqa: E402
-
-FIELDS = ('timestamp', 'arbitration_id', 'is_extended', 'dlc', 'data', 'is_error', 'is_remote')
+from nodes.can import candump  # noqa: E402
+from helpers import fixed_path_count, read_like_reference, spy_fixed_path  # noqa: E402
 
 
 @pytest.fixture
 def fixed_rows(monkeypatch):
     """List of the frames (FastRows) the fixed path read, per call."""
-    taken = []
-    fixed = candump._fixed
-
-    def spy(lines, rows, nbytes, layout):
-        got = fixed(lines, rows, nbytes, layout)
-        assert len(got[0].line) == int(got[1].sum())
-        taken.append(got[0])
-        return got
-    monkeypatch.setattr(candump, '_fixed', spy)
-    return taken
-
-
-def _count(fixed_rows):
-    return sum(len(r.line) for r in fixed_rows)
+    return spy_fixed_path(monkeypatch, candump)
 
 
 def _lines(seed, n, trailer=' R', iface='can0'):
@@ -68,18 +53,7 @@ def _reference(lines):
 
 def _read_equal(path, lines):
     """Read ``path`` (``lines``) and compare with :func:`_reference`; returns (frames, report)."""
-    want_msgs, want_bad = _reference(lines)
-    report = LogReport()
-    got, channels = logs.read_log_channels(path, report)
-    assert report.bad_lines == len(want_bad)
-    assert [b['line'] for b in report.bad] == want_bad[:len(report.bad)]
-    want = frames_mod.from_messages(want_msgs)
-    assert len(got) == len(want)
-    width = max(want.width, got.width)
-    want, got = want.widened(width), got.widened(width)
-    for field in FIELDS:
-        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
-    assert channels.tolist() == [m.channel for m in want_msgs]
+    got, _, report = read_like_reference(path, *_reference(lines))
     return got, report
 
 
@@ -94,7 +68,7 @@ def test_every_length_and_identifier_width_takes_the_fixed_path(tmp_path, fixed_
     lines = _lines(1, 900, trailer)
     got, report = _read_equal(_write(tmp_path, lines), lines)
     assert len(got) == 900 and report.bad_lines == 0
-    assert _count(fixed_rows) == 900
+    assert fixed_path_count(fixed_rows) == 900
     dlc = np.concatenate([r.dlc for r in fixed_rows])
     ext = np.concatenate([r.is_extended for r in fixed_rows])
     assert sorted(set(dlc.tolist())) == list(range(9)) and ext.any() and not ext.all()
@@ -117,7 +91,7 @@ def test_python_cans_writer_and_its_error_and_remote_frames(tmp_path, fixed_rows
     assert report.bad_lines == 0 and got.is_error.sum() == 1 and got.is_remote.sum() == 2
     # the error frame is a plain line: read by the fixed path, as python-can reads it
     assert any(r.is_error.any() for r in fixed_rows)
-    assert _count(fixed_rows) >= 398
+    assert fixed_path_count(fixed_rows) >= 398
 
 
 def test_mixed_interfaces_and_widths_inside_a_block(tmp_path, fixed_rows):
@@ -130,7 +104,7 @@ def test_mixed_interfaces_and_widths_inside_a_block(tmp_path, fixed_rows):
         lines[k] = lines[k].replace('#', '##1', 1)              # CAN FD, flags digit
     got, report = _read_equal(_write(tmp_path, lines), lines)
     assert report.bad_lines == 0 and got.dlc.max() == 8
-    assert _count(fixed_rows) > 0.8 * 1200                      # can0 and can1 layouts
+    assert fixed_path_count(fixed_rows) > 0.8 * 1200                      # can0 and can1 layouts
 
 
 def test_damaged_lines_around_a_fixed_block_are_bad_lines_with_their_numbers(
@@ -159,7 +133,7 @@ def test_damaged_lines_around_a_fixed_block_are_bad_lines_with_their_numbers(
     want_bad = _reference(lines)[1]
     assert [b['line'] for b in report.bad] == want_bad
     assert set(want_bad) <= {k + 1 for k in damaged} and len(want_bad) >= 4
-    assert _count(fixed_rows) >= 900 - len(damaged) - len(other)
+    assert fixed_path_count(fixed_rows) >= 900 - len(damaged) - len(other)
 
 
 def test_the_last_line_past_the_window_and_no_final_newline(tmp_path, fixed_rows):
@@ -168,5 +142,5 @@ def test_the_last_line_past_the_window_and_no_final_newline(tmp_path, fixed_rows
     path = tmp_path / 'tail.log'
     path.write_text('\n'.join(lines))
     got, report = _read_equal(path, lines)
-    assert report.bad_lines == 0 and _count(fixed_rows) == 100
+    assert report.bad_lines == 0 and fixed_path_count(fixed_rows) == 100
     assert got.data[-1].tolist() == [0xAB, 0, 0, 0, 0, 0, 0, 0] and got.dlc[-1] == 1

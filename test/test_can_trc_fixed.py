@@ -11,26 +11,16 @@ import pytest
 
 can = pytest.importorskip('can')
 
-from nodes.can import frames as frames_mod, logs, trc  # noqa: E402
+from nodes.can import trc  # noqa: E402
 from nodes.can.logreport import LogReport  # noqa: E402
-from helpers import write_can_log  # noqa: E402
-
-FIELDS = ('timestamp', 'arbitration_id', 'is_extended', 'dlc', 'data', 'is_error', 'is_remote')
+from helpers import (  # noqa: E402
+    fixed_path_count, read_like_reference, spy_fixed_path, write_can_log)
 
 
 @pytest.fixture
 def fixed_rows(monkeypatch):
     """List of the frames (FastRows) the fixed path read, per call."""
-    taken = []
-    fixed = trc._fixed
-
-    def spy(lines, rows, ntok, layout, state):
-        got = fixed(lines, rows, ntok, layout, state)
-        assert len(got[0].line) == int(got[1].sum())
-        taken.append(got[0])
-        return got
-    monkeypatch.setattr(trc, '_fixed', spy)
-    return taken
+    return spy_fixed_path(monkeypatch, trc)
 
 
 def _messages(seed, n, start_ms=0.0, step_ms=0.4):
@@ -65,25 +55,9 @@ def _reference(text):
 
 
 def _read_equal(path):
-    """Read ``path`` and compare with :func:`_reference`; returns (frames, channels, report)."""
-    text = path.read_text()
-    want_msgs, want_bad = _reference(text)
-    report = LogReport()
-    got, channels = logs.read_log_channels(path, report)
-    assert report.bad_lines == len(want_bad)
-    assert [b['line'] for b in report.bad] == want_bad[:len(report.bad)]
-    want = frames_mod.from_messages(want_msgs)
-    assert len(got) == len(want)
-    width = max(want.width, got.width)
-    want, got = want.widened(width), got.widened(width)
-    for field in FIELDS:
-        np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
-    assert channels.tolist() == [m.channel for m in want_msgs]
+    """Read ``path`` and compare with :func:`_reference`; returns (frames, report)."""
+    got, _, report = read_like_reference(path, *_reference(path.read_text()))
     return got, report
-
-
-def _count(fixed_rows):
-    return sum(len(r.line) for r in fixed_rows)
 
 
 def _first_data_line(lines):
@@ -108,7 +82,7 @@ def test_every_length_and_identifier_width_of_python_cans_writer_takes_the_fixed
     assert len(got) == len(msgs) and report.bad_lines == 0
     # the lines of python-can's writer, DLC 0 included, are read at fixed offsets (but the
     # first ones of each counter and time width: too few lines for a layout)
-    assert _count(fixed_rows) > 0.9 * len(msgs)
+    assert fixed_path_count(fixed_rows) > 0.9 * len(msgs)
     dlc = np.concatenate([r.dlc for r in fixed_rows])
     ext = np.concatenate([r.is_extended for r in fixed_rows])
     assert sorted(set(dlc.tolist())) == list(range(9)) and ext.any() and not ext.all()
@@ -134,7 +108,7 @@ def test_remote_error_and_other_records_around_fixed_lines(tmp_path, fixed_rows)
     assert got.is_remote.sum() == len(remote) and not got.data[got.is_remote].any()
     assert not got.is_error.any()
     # the remote frames are read by the fixed path too
-    assert _count(fixed_rows) > 0.9 * len(msgs)
+    assert fixed_path_count(fixed_rows) > 0.9 * len(msgs)
     assert any(r.is_remote.any() for r in fixed_rows)
 
 
@@ -154,7 +128,7 @@ def test_mixed_widths_inside_a_block_read_in_several_layouts(tmp_path, fixed_row
     offsets = {len(line.split()[1].split('.')[0]) for line in lines[first:]}
     assert len(offsets) >= 3                               # the time had 3 to 5 digits
     # most lines by the fixed path; the layouts of too few lines go to the other paths
-    assert _count(fixed_rows) > 0.8 * len(msgs)
+    assert fixed_path_count(fixed_rows) > 0.8 * len(msgs)
 
 
 def test_damaged_lines_around_a_fixed_block_are_bad_lines_with_their_numbers(
@@ -186,7 +160,7 @@ def test_damaged_lines_around_a_fixed_block_are_bad_lines_with_their_numbers(
     path.write_text('\n'.join(lines) + '\n')
     got, report = _read_equal(path)
     assert [b['line'] for b in report.bad] == sorted(k + 1 for k in damaged)
-    assert _count(fixed_rows) > 0.9 * len(msgs)
+    assert fixed_path_count(fixed_rows) > 0.9 * len(msgs)
 
 
 def test_a_log_in_one_layout_has_its_last_lines_past_the_window_read(tmp_path, fixed_rows):
@@ -198,5 +172,5 @@ def test_a_log_in_one_layout_has_its_last_lines_past_the_window_read(tmp_path, f
     _renumber(path)
     path.write_bytes(path.read_bytes().rstrip(b'\n'))       # no newline after the last line
     got, report = _read_equal(path)
-    assert report.bad_lines == 0 and _count(fixed_rows) == 100
+    assert report.bad_lines == 0 and fixed_path_count(fixed_rows) == 100
     assert got.data[-1].tolist() == [99, 0, 0, 0, 0, 0, 0, 0] and got.dlc[-1] == 1

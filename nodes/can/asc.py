@@ -16,7 +16,8 @@ from nodes.can import fixedcols
 from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.textlog import (
-    add_leftover_rows, concat_rows, fast_rows, int_channels, merge, parsed_blocks, slow_lines)
+    add_leftover_rows, concat_rows, fast_rows, int_channels, merge, parsed_blocks,
+    read_fixed_layouts, slow_lines)
 
 _TRIGGER = re.compile(r'begin\s+triggerblock\s+\w+\s+(?P<datetime_string>.+)', re.IGNORECASE)
 _START = re.compile(r'^\d+\.\d+\s+Start of measurement')
@@ -182,30 +183,8 @@ def _fast(lines, skip_before):
     :func:`_fixed`; the lines left go to :func:`_by_layouts`. Lines before ``skip_before``
     (the header) are not read.
     """
-    ok = np.zeros(len(lines), dtype=bool)
-    parts = []
-    rows = np.arange(max(skip_before, 0), len(lines))
-    length = lines.end - lines.start
-    for _ in range(FIXED_LAYOUTS):
-        if len(rows) < fixedcols.MIN_ROWS:
-            break
-        layout = _fixed_layout(lines, rows)
-        if layout is None:
-            break
-        ntok = layout.table[np.minimum(length[rows], len(layout.table) - 1)]
-        fits = ntok >= 0
-        idx, ntok = (rows, ntok) if fits.all() else (rows[fits], ntok[fits])
-        if len(idx) < fixedcols.MIN_ROWS:
-            break
-        got, good = _fixed(lines, idx, ntok, layout)
-        if not parts and len(idx) == len(lines) and good.all():
-            return got, np.ones(len(lines), dtype=bool)         # the whole block
-        parts.append(got)
-        ok[idx[good]] = True
-        rows = rows[~ok[rows]]
-    if len(rows):
-        add_leftover_rows(parts, ok, lines, rows, lambda sub: _by_layouts(sub, 0))
-    return concat_rows(parts), ok
+    return read_fixed_layouts(lines, skip_before, FIXED_LAYOUTS, _fixed_layout, _fixed,
+                              lambda sub: _by_layouts(sub, 0))
 
 
 #: Layouts read at fixed offsets per block by :func:`_fast`.
@@ -275,22 +254,8 @@ def _fixed(lines, rows, ntok, layout):
     ok = layout.bad(win, ntok) == 0
     a0, dot, b0 = layout.time
     n_int, n_frac = dot - a0, b0 - dot - 1
-    if n_int <= 8:
-        value, good = wc.window_number(win, dot, n_int)
-    else:
-        value, good = wc.window_number(win, dot - 8, n_int - 8)
-        low, good2 = wc.window_number(win, dot, 8)
-        value = value * _U64(10 ** 8) + low
-        good &= good2
-    ok &= good
-    frac, good = wc.window_number(win, b0, n_frac)
-    ok &= good
-    value = value * _U64(10 ** n_frac) + frac
-    if (value[ok] >= _U64(2 ** 53)).any():
-        stamp, good = ts.exact_quotient(value.astype(np.int64), n_frac)
-        ok &= good
-    else:
-        stamp = value.astype(np.float64) / 10.0 ** n_frac
+    value, good = wc.window_fixed_point(win, dot, n_int, n_frac)
+    stamp, ok = wc.fixed_point_seconds(value, ok & good, n_frac)
     a1, b1 = layout.channel
     channel, good = wc.window_number(win, b1, b1 - a1)
     ok &= good

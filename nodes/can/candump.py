@@ -29,7 +29,8 @@ from nodes.can import wordcols as wc
 from nodes.can import textscan as ts
 from nodes.can.logreport import LogDamaged
 from nodes.can.textlog import (
-    add_leftover_rows, channel_values, concat_rows, fast_rows, merge, parsed_blocks, slow_lines)
+    add_leftover_rows, channel_values, concat_rows, fast_rows, merge, parsed_blocks,
+    read_fixed_layouts, slow_lines)
 
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_BUSERROR = 0x00000080
@@ -201,31 +202,8 @@ def _fast(lines):
     :data:`FIXED_LAYOUTS` layouts: standard and extended identifiers) are read by
     :func:`_fixed`; the lines left go to :func:`_by_layouts`.
     """
-    ok = np.zeros(len(lines), dtype=bool)
-    parts = []
-    rows = np.arange(len(lines))
-    length = lines.end - lines.start
-    for _ in range(FIXED_LAYOUTS):
-        if len(rows) < fixedcols.MIN_ROWS:
-            break
-        layout = _fixed_layout(lines, rows)
-        if layout is None:
-            break
-        # line length -> data bytes (-1: not a line of this layout)
-        ntok = layout.table[np.minimum(length[rows], len(layout.table) - 1)]
-        fits = ntok >= 0
-        idx, ntok = (rows, ntok) if fits.all() else (rows[fits], ntok[fits])
-        if len(idx) < fixedcols.MIN_ROWS:
-            break
-        got, good = _fixed(lines, idx, ntok, layout)
-        if not parts and len(idx) == len(lines) and good.all():
-            return got, np.ones(len(lines), dtype=bool)         # the whole block
-        parts.append(got)
-        ok[idx[good]] = True
-        rows = rows[~ok[rows]]
-    if len(rows):
-        add_leftover_rows(parts, ok, lines, rows, _by_layouts)
-    return concat_rows(parts), ok
+    return read_fixed_layouts(lines, 0, FIXED_LAYOUTS, _fixed_layout, _fixed,
+                              _by_layouts)
 
 
 #: Layouts read at fixed offsets per block by :func:`_fast`.
@@ -298,37 +276,11 @@ def _fixed(lines, rows, nbytes, layout):
     for k, byte in enumerate(layout.suffix):
         ok &= lines.buf[lines.end[rows] - len(layout.suffix) + k] == byte
     end, count = layout.int_digits
-    if count <= 8:
-        value, good = wc.window_number(win, end, count)
-    else:
-        value, good = wc.window_number(win, end - 8, count - 8)
-        low, good2 = wc.window_number(win, end, 8)
-        value = value * _U64(10 ** 8) + low
-        good &= good2
-    ok &= good
-    end, n_frac = layout.frac_digits
-    frac, good = wc.window_number(win, end, n_frac)
-    ok &= good
-    value = value * _U64(10 ** n_frac) + frac
-    if (value[ok] >= _U64(2 ** 53)).any():
-        stamp, good = ts.exact_quotient(value.astype(np.int64), n_frac)
-        ok &= good
-    else:
-        stamp = value.astype(np.float64) / 10.0 ** n_frac
+    value, good = wc.window_fixed_point(win, end, count, layout.frac_digits[1])
+    stamp, ok = wc.fixed_point_seconds(value, ok & good, layout.frac_digits[1])
     ai, bi = layout.ident
-    x = wc.word_at(win, bi - 8)
-    low = wc.LOW_BYTES[8 - (bi - ai)]
-    x = (x & ~low) | (_U64(0x3030303030303030) & low)
-    n_pairs = (bi - ai + 1) // 2
-    pairs = np.empty((n_pairs, n), dtype=np.intp)
-    pairs[...] = x.view(np.uint16).reshape(n, 4)[:, 4 - n_pairs:].T
-    ident = np.take(wc.HEX_PAIRS, pairs[0]).astype(np.uint32)
-    seen = ident.copy()
-    for k in range(1, n_pairs):
-        byte = np.take(wc.HEX_PAIRS, pairs[k])
-        seen |= byte
-        ident = (ident << np.uint32(8)) | byte
-    ok &= (seen & np.uint32(0x100)) == 0
+    ident, good = wc.window_hex(win, bi, bi - ai)
+    ok &= good
     pairs = np.empty((_MAX_BYTES, n), dtype=np.intp)
     pairs[...] = np.ndarray((_MAX_BYTES, n), dtype='<u2', buffer=win, offset=layout.at,
                             strides=(2, layout.width))

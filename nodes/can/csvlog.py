@@ -319,7 +319,6 @@ _DATA_LENGTH = np.array([0] + [4 * ((c & -c).bit_length() - 1) for c in range(1,
                         dtype=np.uint8)
 
 
-_HEX_PAIRS = wc.HEX_PAIRS
 #: Flags of the quads (byte k of the combined flags: quad k) that make a field of nq quads bad.
 _BAD_FLAGS = np.array([0, 0x01, 0x01FF, 0x01FFFF], dtype=np.uint32)
 _PAD_SHIFT = np.array([24, 0, 8, 16], dtype=np.uint32)
@@ -391,19 +390,8 @@ def _fixed(lines, template):
         ok &= ((head & _U64(0xFFFFFF)) | _U64(0x200000)) == _U64(0x78302C)
     else:
         ok &= (head & _U64(0xFF)) == _U64(44)
-    n_hex = id_chars - 2 * has0x
-    low = wc.LOW_BYTES[8 - n_hex]
-    x = (win[:, 1] & ~low) | (_ZEROS & low)      # the digits, '0' before them: 8 characters
-    n_pairs = (n_hex + 1) // 2
-    pairs = np.empty((n_pairs, n), dtype=np.uint16)
-    pairs[...] = x.view(np.uint16).reshape(n, 4)[:, 4 - n_pairs:].T
-    ident = np.take(_HEX_PAIRS, pairs[0]).astype(np.uint32)
-    seen = ident.copy()
-    for k in range(1, n_pairs):
-        byte = np.take(_HEX_PAIRS, pairs[k])
-        seen |= byte
-        ident = (ident << np.uint32(8)) | byte
-    ok &= (seen & np.uint32(0x100)) == 0
+    ident, good = wc.window_hex(win, 16, id_chars - 2 * has0x)   # the digits end at byte 16
+    ok &= good
     # timestamp: n_int digits, a dot, 0-8 digits up to the first comma
     first = gather(start, 24)
     ok &= first.view(np.uint8)[:, n_int] == 46

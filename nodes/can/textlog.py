@@ -347,3 +347,39 @@ def add_leftover_rows(parts, ok, lines, rest, parse):
     rows.line = rest[rows.line]
     parts.append(rows)
     ok[rest[good]] = True
+
+
+def read_fixed_layouts(lines, first, max_layouts, find_layout, read_fixed, leftover):
+    """A block's lines from ``first`` on, read in up to ``max_layouts`` fixed layouts.
+
+    ``find_layout(lines, rows)`` gives the layout of the rows left (or None); its ``table``
+    maps a line length to the line's data token count (-1: not a line of the layout).
+    ``read_fixed(lines, idx, ntok, layout)`` reads the lines that fit -> (FastRows, good).
+    Stops when fewer than ``fixedcols.MIN_ROWS`` lines are left or fit; the lines left go
+    to ``leftover`` (:func:`add_leftover_rows`). Returns (rows, ok) like the block parsers.
+    """
+    from nodes.can.fixedcols import MIN_ROWS
+    ok = np.zeros(len(lines), dtype=bool)
+    parts = []
+    rows = np.arange(max(first, 0), len(lines))
+    length = lines.end - lines.start
+    for _ in range(max_layouts):
+        if len(rows) < MIN_ROWS:
+            break
+        layout = find_layout(lines, rows)
+        if layout is None:
+            break
+        ntok = layout.table[np.minimum(length[rows], len(layout.table) - 1)]
+        fits = ntok >= 0
+        idx, ntok = (rows, ntok) if fits.all() else (rows[fits], ntok[fits])
+        if len(idx) < MIN_ROWS:
+            break
+        got, good = read_fixed(lines, idx, ntok, layout)
+        if not parts and len(idx) == len(lines) and good.all():
+            return got, np.ones(len(lines), dtype=bool)         # the whole block
+        parts.append(got)
+        ok[idx[good]] = True
+        rows = rows[~ok[rows]]
+    if len(rows):
+        add_leftover_rows(parts, ok, lines, rows, leftover)
+    return concat_rows(parts), ok

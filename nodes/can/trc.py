@@ -329,37 +329,41 @@ def _prefix_layouts(lines, skip, state, parts, ok):
             break
         layout = _fixed_layout(prefix, state)
         if layout is not None:
-            got = _fixed(lines, idx, ntok, layout, state)
-            parts.append(got[0])
-            if len(idx) == len(rows) and got[1].all():          # the whole block
+            got = tuple(_fixed(lines, idx, ntok, layout, state)) + (idx,)
+        else:
+            got = _template_group(lines, idx, ntok, prefix, at, state)
+        if got is not None:
+            frames, good, idx = got
+            parts.append(frames)
+            if len(idx) == len(rows) and good.all():            # the whole block
                 ok[rows] = True
                 return rows[:0]
-            ok[idx[got[1]]] = True
-            left = ~ok[rows]
-            rows, length = rows[left], length[left]
-            continue
-        width = at + _DATA_WIDTH
-        mat = ts.gather(lines.buf, lines.start[idx], width)
-        short = np.flatnonzero(ntok < _MAX_DATA)
-        if len(short):
-            _fill_pairs(mat, short, at + 3 * ntok[short] - 1)
-        template = np.frombuffer(prefix + b' '.join([b'00'] * _MAX_DATA), dtype=np.uint8)
-        like = fixedcols.rows_like(mat, template)
-        if not like.all():
-            mat, idx, ntok = mat[like], idx[like], ntok[like]
-        if len(idx):
-            g = fixedcols.Group(idx, mat)
-            g.text = bytes(template)
-            got = _group(g, state, ntok)
-            if got is not None:
-                parts.append(got[0])
-                if len(idx) == len(rows) and got[1].all():      # the whole block
-                    ok[rows] = True
-                    return rows[:0]
-                ok[idx[got[1]]] = True
+            ok[idx[good]] = True
         left = ~ok[rows]
         rows, length = rows[left], length[left]
     return rows
+
+
+def _template_group(lines, idx, ntok, prefix, at, state):
+    """Lines ``idx`` read as one group in the 8-byte layout of ``prefix``, or None.
+
+    The columns past a line's last data token are filled with ``00`` pairs, the lines that
+    then differ from the layout are left out. Returns (FastRows, good, idx of those read).
+    """
+    mat = ts.gather(lines.buf, lines.start[idx], at + _DATA_WIDTH)
+    short = np.flatnonzero(ntok < _MAX_DATA)
+    if len(short):
+        _fill_pairs(mat, short, at + 3 * ntok[short] - 1)
+    template = np.frombuffer(prefix + b' '.join([b'00'] * _MAX_DATA), dtype=np.uint8)
+    like = fixedcols.rows_like(mat, template)
+    if not like.all():
+        mat, idx, ntok = mat[like], idx[like], ntok[like]
+    if not len(idx):
+        return None
+    g = fixedcols.Group(idx, mat)
+    g.text = bytes(template)
+    got = _group(g, state, ntok)
+    return None if got is None else (got[0], got[1], idx)
 
 
 def _fill_pairs(mat, rows, begin):
@@ -372,7 +376,6 @@ def _fill_pairs(mat, rows, begin):
 
 
 _U64 = np.uint64
-_ZEROS = _U64(0x3030303030303030)
 #: Fields of a line read by value in :func:`_fixed` (every byte checked by its parse).
 _VALUE_FIELDS = 'OTBIL'
 
@@ -432,24 +435,8 @@ def _fixed(lines, rows, ntok, layout, state):
     ok = bad == 0
     # time offset [ms]: integer digits before the dot, fraction after it
     ao, n_int, n_frac = layout.time
-    int_end = ao + n_int
-    if n_int <= 8:
-        value, good = wc.window_number(win, int_end, n_int)
-    else:
-        value, good = wc.window_number(win, int_end - 8, n_int - 8)
-        low, good2 = wc.window_number(win, int_end, 8)
-        value = value * _U64(10 ** 8) + low
-        good &= good2
-    ok &= good
-    if n_frac:
-        frac, good = wc.window_number(win, int_end + 1 + n_frac, n_frac)
-        ok &= good
-        value = value * _U64(10 ** n_frac) + frac
-    if (value[ok] >= _U64(2 ** 53)).any():
-        stamp, good = ts.exact_quotient(value.astype(np.int64), n_frac)
-        ok &= good
-    else:
-        stamp = value.astype(np.float64) / 10.0 ** n_frac
+    value, good = wc.window_fixed_point(win, ao + n_int, n_int, n_frac)
+    stamp, ok = wc.fixed_point_seconds(value, ok & good, n_frac)
     kind = wc.word_at(win, layout.type).astype(np.uint16)
     known = kind == _DT
     if not known.all():
@@ -457,19 +444,8 @@ def _fixed(lines, rows, ntok, layout, state):
     ok &= known
     remote = kind == _RR
     ai, bi = layout.ident
-    x = wc.word_at(win, bi - 8)
-    low = wc.LOW_BYTES[8 - (bi - ai)]
-    x = (x & ~low) | (_ZEROS & low)
-    n_pairs = (bi - ai + 1) // 2
-    pairs = np.empty((n_pairs, n), dtype=np.uint16)
-    pairs[...] = x.view(np.uint16).reshape(n, 4)[:, 4 - n_pairs:].T
-    ident = np.take(wc.HEX_PAIRS, pairs[0]).astype(np.uint32)
-    seen = ident.copy()
-    for k in range(1, n_pairs):
-        byte = np.take(wc.HEX_PAIRS, pairs[k])
-        seen |= byte
-        ident = (ident << np.uint32(8)) | byte
-    ok &= (seen & np.uint32(0x100)) == 0
+    ident, good = wc.window_hex(win, bi, bi - ai)
+    ok &= good
     al, bl = layout.dlc
     dlc, good = wc.small_number(win, al, bl)
     ok &= good

@@ -216,6 +216,34 @@ def window_number(win, end, count):
     return swar.dec_value(w), swar.dec_ok(w)
 
 
+def window_fixed_point(win, int_end, n_int, n_frac):
+    """Decimal ``n_int`` digits ending at byte ``int_end``, a dot, ``n_frac`` digits after it.
+
+    ``n_int`` 1..16, ``n_frac`` 0..8 (no dot read when 0). Returns (value, ok): the number
+    in units of 10**-n_frac as uint64, and whether every digit was a digit.
+    """
+    if n_int <= 8:
+        value, ok = window_number(win, int_end, n_int)
+    else:
+        value, ok = window_number(win, int_end - 8, n_int - 8)
+        low, good = window_number(win, int_end, 8)
+        value = value * _U64(10 ** 8) + low
+        ok &= good
+    if n_frac:
+        frac, good = window_number(win, int_end + 1 + n_frac, n_frac)
+        ok &= good
+        value = value * _U64(10 ** n_frac) + frac
+    return value, ok
+
+
+def fixed_point_seconds(value, ok, n_frac):
+    """Float64 of fixed-point ``value`` / 10**n_frac -> (stamp, ok): exact beyond 2**53 too."""
+    if (value[ok] >= _U64(2 ** 53)).any():
+        stamp, good = exact_quotient(value.astype(np.int64), n_frac)
+        return stamp, ok & good
+    return value.astype(np.float64) / 10.0 ** n_frac, ok
+
+
 #: Data tokens of a classic frame and the width of 8 tokens of two hex digits one blank apart.
 MAX_TOKENS = 8
 TOKENS_WIDTH = 3 * MAX_TOKENS - 1
