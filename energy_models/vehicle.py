@@ -13,9 +13,11 @@ import numpy as np
 from . import battery as _battery
 from . import drivetrain as _drivetrain
 from . import engine as _engine
+from . import icev_kernel as _ik
 from . import motor as _motor
 from . import road_load as _road_load
 from .elementwise import ops
+from .jit import fast
 from .params import FLOAT, Param, STR
 
 PARAMETERS = (
@@ -140,8 +142,119 @@ class Icev(Powertrain):
         """An ICEV burns fuel."""
         return True
 
+    # -- the chain as one kernel call (energy_models.icev_kernel)
+
+    fused = True        # without measured inputs, the chain runs in icev_kernel.icev_step
+
+    def _fused(self, iv, state):
+        """The kernel's (function, compiled) for ``iv``, or None for the element-wise chain.
+
+        One interval (floats): :func:`~energy_models.icev_kernel.icev_step`, compiled when
+        Numba is available, else the same function in Python. Arrays: the compiled loop
+        :func:`~energy_models.icev_kernel.icev_rows`, else None (the element-wise chain on
+        numpy arrays does the batch without Numba). Measured inputs, wind or curvature
+        profiles, the smooth shift law and other state classes take the element-wise chain.
+        """
+        if iv.measured or not self.fused or state.__class__ is not PowertrainState \
+                or iv.wind_mps is not None or iv.curvature_1pm is not None \
+                or self.gearbox.law != 'discrete':
+            return None
+        if iv.speed_mps.__class__ is float:
+            fn = _ik.compiled('icev_step')
+            return (fn, True) if fn is not None else (_ik.icev_step, False)
+        fn = _ik.compiled('icev_rows') if len(iv) else None
+        return (fn, True) if fn is not None else None
+
+    def _kernel_config(self):
+        """The configuration vector ``icev_kernel.C_*`` (road, drivetrain, gearbox, engine)."""
+        ik, road, e = _ik, self.road, self.engine
+        cf = np.zeros(ik.N_CONFIG)
+        cf[ik.C_MT], cf[ik.C_C0], cf[ik.C_C1] = road.inertial_mass_kg, road.c0_n, road.c1_nspm
+        cf[ik.C_C2], cf[ik.C_M], cf[ik.C_WIND] = road.c2_ns2pm2, road.mass_kg, road.wind_mps
+        cf[ik.C_CCR], cf[ik.C_G] = road.cornering_coefficient, road.g
+        cf[ik.C_RW], cf[ik.C_ETA] = self.wheel_radius_m, self.efficiency
+        cf[ik.C_LOCKUP], cf[ik.C_ETA_OPEN] = self.lockup_speed_mps, self.unlocked_efficiency
+        cf[ik.C_LOAD_SHIFT] = self.load_shift
+        cf[ik.C_UP_LOAD], cf[ik.C_DOWN_LOAD] = self.shift_loads
+        cf[ik.C_MAP_BASE], cf[ik.C_MAP_LOW], cf[ik.C_MAP_FULL] = self.shift_map
+        wl = e.willans
+        cf[ik.C_K0:ik.C_K4 + 1] = wl.k_e0, wl.k_e1, wl.k_e2, wl.k_e3, wl.k_e4
+        cf[ik.C_IDLE], cf[ik.C_LAUNCH] = e.idle_speed_radps, e.launch_speed_radps
+        cf[ik.C_WMAX] = e.max_speed_radps
+        cf[ik.C_FL_MODEL] = ik.FULL_LOAD_MODELS.index(e.full_load_model)
+        cf[ik.C_FL0:ik.C_FL0 + len(e.full_load_coeffs)] = e.full_load_coeffs
+        cf[ik.C_STOP_START], cf[ik.C_AUX] = e.stop_start, e.aux_power_w
+        cf[ik.C_HL_FRACTION], cf[ik.C_HL_FACTOR] = e.high_load_fraction, e.high_load_fuel_factor
+        cf[ik.C_CHARGE_UNMET] = e.charge_unmet_power
+        cf[ik.C_CUT_SPEED] = max(e.cutoff_min_speed_radps, e.idle_speed_radps)
+        if e.deactivation:
+            cf[ik.C_DEACT] = 1.0
+            cf[ik.C_DK0], cf[ik.C_DTMAX], cf[ik.C_DWMIN], cf[ik.C_DWMAX] = e.deactivation
+        cf[ik.C_SS_SHARE], cf[ik.C_IDLE_FUEL] = e.stop_start_share, e.idle_fuel_power()
+        return cf
+
+    def _fused_constants(self):
+        """(kernel arguments after the interval as arrays, the same as lists), built once."""
+        fc = self.__dict__.get('_fc')
+        if fc is None:
+            gb = self.gearbox
+            args = (self._kernel_config(),) + tuple(np.ascontiguousarray(x, dtype=float) for x in (
+                gb.upshift_mps, gb.downshift_mps, gb.overall_ratios))
+            fc = self._fc = (args, [a.tolist() for a in args])
+        return fc
+
+    def _run_step(self, fn, compiled, iv, state):
+        """One interval by ``icev_kernel.icev_step`` (``fn``): outputs as floats, state."""
+        args, args_l = self._fused_constants()
+        ik = _ik
+        if compiled:
+            b = self.__dict__.get('_buffers')
+            if b is None:
+                b = self._buffers = (np.zeros(ik.N_INTERVAL), np.zeros(ik.N_OUT))
+            ivec, res = b
+            ivec[0], ivec[1], ivec[2], ivec[3], ivec[4], ivec[5] = (
+                iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad, state.gear)
+            gear = fast(fn)(ivec, *args, res)
+            vals = res.tolist()
+        else:
+            vals = [0.0] * ik.N_OUT
+            gear = fn([iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad,
+                       state.gear], *args_l, vals)
+        for k in ik.FLAGS:
+            vals[k] = vals[k] > 0.5
+        for k in ik.INTS:
+            vals[k] = int(vals[k])
+        return dict(zip(ik.OUTPUTS, vals)), state.evolve(gear=gear)
+
+    def _run_rows(self, fn, iv, state):
+        """The batch's intervals by the compiled ``icev_kernel.icev_rows`` (``fn``)."""
+        args, _ = self._fused_constants()
+        ik = _ik
+        n = len(iv)
+        per = [np.ascontiguousarray(np.broadcast_to(x, (n,)), dtype=float) for x in (
+            iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad)]
+        out = np.empty((ik.N_OUT, n))
+        last = fn(*per, int(state.gear), *args, out)
+        res = dict(zip(ik.OUTPUTS, out))
+        for k in ik.FLAGS:
+            res[ik.OUTPUTS[k]] = out[k] > 0.5
+        res['engine_mode'] = out[ik.O_MODE].astype(np.int64)
+        res['gear'] = out[ik.O_GEAR].astype(np.int64)
+        res['engine_source'] = np.zeros(n, dtype=np.int8)
+        return res, state.evolve(gear=int(last))
+
     def run(self, iv, state):
-        """Backward ICEV chain; measured engine torque/speed or fuel power override it."""
+        """Backward ICEV chain; measured engine torque/speed or fuel power override it.
+
+        Without measured inputs the chain runs as one kernel call
+        (:mod:`energy_models.icev_kernel`).
+        """
+        got = self._fused(iv, state)
+        if got is not None:
+            fn, compiled = got
+            if iv.speed_mps.__class__ is float:
+                return self._run_step(fn, compiled, iv, state)
+            return self._run_rows(fn, iv, state)
         f_w, out = _common(iv, self.road)
         xp = ops(f_w)
         eta = self.efficiency

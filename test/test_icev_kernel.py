@@ -1,0 +1,245 @@
+"""The ICEV interval as one kernel call (energy_models.icev_kernel).
+
+The fused step (compiled, and the same function in Python) against the element-wise chain
+it replaces (``powertrain.fused = False``), bit for bit, over the bundled cycles with every
+engine limit active; the batch's compiled loop against the step and the element-wise batch.
+"""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from energy_models import icev_kernel as ik, OnlineEstimator, simulate
+from energy_models.engine import MODE_CUTOFF, MODE_IDLE, MODE_OFF, MODE_SLIP
+from helpers import cycle, powertrain
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+LIMITS = ('engine.stop_start=true', 'engine.stop_start_share=0.6',
+          'engine.charge_unmet_power=true', 'engine.high_load_fuel_factor=0.1',
+          'engine.high_load_fraction=0.8', 'gearbox.lockup_speed_mps=3',
+          'gearbox.unlocked_efficiency=0.8')
+NATURAL = ('engine.full_load_model=natural', 'engine.k_e5=60', 'engine.k_e6=0.5',
+           'engine.k_e7=-0.0007', 'engine.efficiency_factor=0.93',
+           'engine.deactivation_k_e0=3', 'engine.deactivation_max_torque_nm=60',
+           'engine.deactivation_min_speed_radps=100', 'engine.deactivation_max_speed_radps=400',
+           'engine.cutoff_min_speed_radps=130', 'engine.stop_start=true')
+# (config, overrides, cycle, what the run must contain)
+CASES = {
+    'compact_udds': ('icev_compact', (), 'udds', ('shifts', 'cutoff', 'slip')),
+    'compact_us06': ('icev_compact', (), 'us06', ('full_load', 'shifts', 'cutoff')),
+    'compact_hwfet': ('icev_compact', (), 'hwfet', ('shifts', 'cutoff')),
+    'sedan_udds': ('generic_sedan_epa', (), 'udds', ('shifts', 'cutoff', 'idle')),
+    'sedan_us06': ('generic_sedan_epa', (), 'us06', ('shifts', 'cutoff')),
+    'sedan_hwfet': ('generic_sedan_epa', (), 'hwfet', ('shifts',)),
+    'stop_start_limits': ('icev_compact', LIMITS, 'us06', ('full_load', 'stop_start', 'shifts')),
+    'natural_deactivation': ('icev_compact', NATURAL, 'us06',
+                             ('full_load', 'stop_start', 'shifts', 'deactivation')),
+}
+
+
+def _steps(pt, t, v, s):
+    est = OnlineEstimator(pt)
+    rows = [est.step(t[k], v[k], s[k]).outputs for k in range(len(t))]
+    return [r for r in rows if r is not None], est
+
+
+def _assert_same_rows(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        # the same outputs in the same order, of the same types (bools, ints), bit for bit
+        assert [(k, type(val)) for k, val in x.items()] == [(k, type(val)) for k, val in y.items()]
+        assert x == y
+
+
+def _numba_or_skip():
+    if not ik.warm_up():
+        pytest.skip('Numba not available')
+
+
+def _check_contains(case, rows, pt):
+    *_, wanted = CASES[case]
+    modes = {r['engine_mode'] for r in rows}
+    for what in wanted:
+        if what == 'full_load':
+            assert any(r['engine_torque_clipped'] and r['engine_power_deficit_w'] > 0
+                       for r in rows)
+        elif what == 'shifts':
+            assert len({r['gear'] for r in rows}) >= 4
+        elif what == 'stop_start':
+            assert MODE_OFF in modes
+            assert all(r['engine_speed_radps'] == 0.0 for r in rows
+                       if r['engine_mode'] == MODE_OFF)
+        elif what == 'cutoff':
+            assert MODE_CUTOFF in modes
+            assert any(r['fuel_power_w'] == 0.0 and r['engine_torque_nm'] < 0 for r in rows)
+        elif what == 'slip':
+            assert MODE_SLIP in modes
+        elif what == 'idle':
+            assert MODE_IDLE in modes
+        elif what == 'deactivation':
+            dk, t_max, w_lo, w_hi = pt.engine.deactivation
+            assert any(r['engine_torque_nm'] <= t_max and w_lo <= r['engine_speed_radps'] <= w_hi
+                       and r['fuel_power_w'] > 0 for r in rows)
+    assert any(r['friction_brake_power_w'] > 0 for r in rows)
+
+
+@pytest.mark.parametrize('case', sorted(CASES))
+@pytest.mark.parametrize('python', [False, True])
+def test_fused_step_equals_the_element_wise_chain(case, python, monkeypatch):
+    """Every interval, output order and type, state and totals bit for bit as the chain."""
+    if not python:
+        _numba_or_skip()
+    config, extra, name, _ = CASES[case]
+    t, v, s = cycle(name)
+    chain = powertrain(config, *extra)
+    chain.fused = False
+    a, ea = _steps(chain, t, v, s)
+    if python:
+        monkeypatch.setattr(ik, '_COMPILED', dict.fromkeys(ik.KERNELS))
+    fused = powertrain(config, *extra)
+    calls = []
+    real = fused._run_step
+    fused._run_step = lambda *x: calls.append(x[1]) or real(*x)
+    b, eb = _steps(fused, t, v, s)
+    assert len(calls) == len(b) and set(calls) == {not python}    # every interval, kernel
+    _assert_same_rows(a, b)
+    assert json.dumps(ea.state.to_dict()) == json.dumps(eb.state.to_dict())
+    assert ea.summary() == eb.summary()
+    _check_contains(case, a, chain)
+
+
+@pytest.mark.parametrize('case', ['compact_us06', 'sedan_udds', 'stop_start_limits',
+                                  'natural_deactivation'])
+def test_batch_loop_equals_the_step_and_the_element_wise_batch(case):
+    """The batch's compiled loop = the fused step bit for bit; = the numpy batch to 1e-12."""
+    _numba_or_skip()
+    config, extra, name, _ = CASES[case]
+    t, v, s = cycle(name)
+    pt = powertrain(config, *extra)
+    calls = []
+    real = pt._run_rows
+    pt._run_rows = lambda *x: calls.append(1) or real(*x)
+    fused = simulate(pt, t, v, s)
+    assert calls
+    rows, est = _steps(pt, t, v, s)
+    assert set(fused.outputs) == set(rows[0])
+    for key, arr in fused.outputs.items():
+        col = np.array([r[key] for r in rows])
+        assert arr.dtype == col.dtype or (arr.dtype == np.int8 and col.dtype.kind == 'i'), key
+        np.testing.assert_array_equal(arr, col, err_msg=key)
+    assert fused.state.gear == est.state.powertrain.gear
+    pt.fused = False
+    chain = simulate(pt, t, v, s)
+    assert list(chain.outputs) == list(fused.outputs)
+    for key, arr in chain.outputs.items():
+        assert arr.dtype == fused.outputs[key].dtype, key
+        np.testing.assert_allclose(fused.outputs[key], arr, rtol=1e-12, atol=1e-9, err_msg=key)
+    assert chain.state == fused.state
+
+
+def test_batch_in_chunks_carries_the_gear():
+    """Two halves through the compiled loop = the whole, the gear carried."""
+    _numba_or_skip()
+    t, v, s = cycle('us06')
+    pt = powertrain('icev_compact')
+    whole = simulate(pt, t, v, s)
+    h = len(t) // 2
+    while v[h] < 15.0:          # cut in motion, in a gear above the first
+        h += 1
+    first = simulate(pt, t[:h + 1], v[:h + 1], s[:h + 1])
+    assert first.state.gear > 0
+    second = simulate(pt, t[h:], v[h:], s[h:], state=first.state)
+    for key, arr in whole.outputs.items():
+        np.testing.assert_array_equal(np.concatenate([first.outputs[key], second.outputs[key]]),
+                                      arr, err_msg=key)
+    assert second.state == whole.state
+
+
+def test_state_round_trip_midway():
+    """A JSON restart midway (gear in the state file) gives the chain's numbers."""
+    from energy_models.estimator import EstimatorState
+    from energy_models import PowertrainState
+    t, v, s = cycle('us06')
+    runs = []
+    for fused in (False, True):
+        pt = powertrain('icev_compact')
+        pt.fused = fused
+        est = OnlineEstimator(pt)
+        rows = []
+        for k in range(len(t)):
+            if k == 300:
+                saved = json.loads(json.dumps(est.state.to_dict()))
+                est = OnlineEstimator(pt, EstimatorState.from_dict(saved, PowertrainState))
+            r = est.step(t[k], v[k], s[k])
+            if r.outputs is not None:
+                rows.append(r.outputs)
+        runs.append((rows, est))
+    _assert_same_rows(runs[0][0], runs[1][0])
+    assert runs[0][1].state.to_dict() == runs[1][1].state.to_dict()
+
+
+def test_measured_inputs_and_other_laws_take_the_element_wise_chain():
+    """Measured engine torque/speed or fuel power, a wind profile, the smooth law: not fused."""
+    from energy_models.profile import intervals, one_interval
+    pt = powertrain('icev_compact')
+    state = pt.initial_state()
+    plain = one_interval(0.0, 1.0, 10.0, 1.0, 11.0, 0.0)
+    assert pt._fused(plain, state) is not None
+    iv = one_interval(0.0, 1.0, 10.0, 1.0, 11.0, 0.0, {'fuel_power_w': 12345.0})
+    assert pt._fused(iv, state) is None
+    out, _ = pt.run(iv, state)
+    assert out['fuel_power_w'] == 12345.0 and out['engine_source'] == 2
+    wind = intervals(np.arange(5.0), np.full(5, 10.0), wind_mps=np.full(5, 2.0))
+    assert pt._fused(wind, state) is None
+    smooth = powertrain('icev_compact', 'gearbox.shift_law=smooth')
+    assert smooth._fused(plain, state) is None
+
+
+def test_hand_calculation_of_one_interval():
+    """One traction interval by hand: wheel force, gear-1 engine speed, torque, Willans fuel."""
+    pt = powertrain('icev_compact', 'gearbox.load_shift=false')
+    from energy_models.profile import one_interval
+    out, new = pt.run(one_interval(0.0, 4.0, 0.0, 1.0, 5.0, 0.0), pt.initial_state())
+    assert pt._fused(one_interval(0.0, 4.0, 0.0, 1.0, 5.0, 0.0), pt.initial_state())
+    v, a = 4.5, 1.0
+    road = pt.road
+    f_w = road.inertial_mass_kg * a + road.c0_n + road.c1_nspm * v + road.c2_ns2pm2 * v * v
+    assert out['wheel_force_n'] == pytest.approx(f_w, rel=1e-12)
+    gear = out['gear']
+    assert gear == int(np.searchsorted(pt.gearbox.upshift_mps, v, side='right'))
+    gam = pt.gearbox.overall_ratios[gear]
+    w = max(gam * v / pt.wheel_radius_m, pt.engine.launch_speed_radps)       # (2.20), slip
+    assert out['engine_speed_radps'] == pytest.approx(w, rel=1e-12)
+    t = f_w * pt.wheel_radius_m / (gam * pt.efficiency) + pt.engine.aux_power_w / w  # (2.19)
+    assert out['engine_torque_nm'] == pytest.approx(t, rel=1e-12)
+    k = pt.engine.willans
+    pf = k.k_e0 * w + k.k_e1 * w * w + (k.k_e2 + k.k_e3 * w + k.k_e4 * w * w) * t * w  # (2.24)
+    assert out['fuel_power_w'] == pytest.approx(pf, rel=1e-12)
+    assert new.gear == gear
+
+
+def test_switched_off_by_the_environment():
+    """VEHICLE_ENERGY_NUMBA=0: no compiled kernel, the fused step runs as Python, same numbers."""
+    code = (
+        'from energy_models import icev_kernel as ik, jit, OnlineEstimator\n'
+        'from helpers import cycle, powertrain\n'
+        'assert jit.numba_module() is None and ik.compiled("icev_step") is None\n'
+        'import sys; assert "numba" not in sys.modules\n'
+        't, v, s = cycle("us06")\n'
+        'rows = []\n'
+        'for fused in (True, False):\n'
+        '    pt = powertrain("icev_compact"); pt.fused = fused\n'
+        '    est = OnlineEstimator(pt)\n'
+        '    rows.append([est.step(t[k], v[k], s[k]).outputs for k in range(400)])\n'
+        'assert rows[0] == rows[1]\n'
+        'print("ok")\n')
+    env = dict(os.environ, VEHICLE_ENERGY_NUMBA='0',
+               PYTHONPATH=os.pathsep.join([ROOT, os.path.join(ROOT, 'test')]))
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
+                         cwd=ROOT, check=False, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == 'ok'
