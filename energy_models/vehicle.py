@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from . import battery as _battery
+from . import bev_kernel as _bk
 from . import drivetrain as _drivetrain
 from . import engine as _engine
 from . import icev_kernel as _ik
@@ -136,6 +137,8 @@ class Icev(Powertrain):
         self.shift_map = (cfg['gearbox.shift_map_base_load'],
                           cfg['gearbox.shift_map_low_speed_radps'],
                           cfg['gearbox.shift_map_full_speed_radps'])
+        if self.gearbox.law == 'discrete':
+            _ik.warm_up()          # Numba's one-time cost (compile or cache load) now, not later
 
     @property
     def has_engine(self):
@@ -305,6 +308,8 @@ class Bev(Powertrain):
         self.regen_fraction = cfg['motor.regen_fraction']
         self.regen_min_speed_mps = cfg['motor.regen_min_speed_mps']
         self.aux_power_w = cfg['electrical.aux_power_w']
+        if not self.motor.partial_k:
+            _bk.warm_up()          # Numba's one-time cost (compile or cache load) now, not later
 
     @property
     def has_battery(self):
@@ -315,8 +320,79 @@ class Bev(Powertrain):
         """Start at the configured initial SoC."""
         return PowertrainState(soc=self.cfg['battery.soc_init'])
 
+    # -- the online step as one kernel call (energy_models.bev_kernel)
+
+    fused = True        # one interval without measured inputs: bev_kernel.bev_step
+
+    def _fused(self, iv, state):
+        """The kernel's (function, compiled) for one interval ``iv``, or None.
+
+        :func:`~energy_models.bev_kernel.bev_step`, compiled when Numba is available, else
+        the same function in Python. Arrays (the batch), measured inputs, wind or curvature
+        profiles, a drive of several machines and other state classes take the
+        element-wise chain.
+        """
+        if iv.speed_mps.__class__ is not float or iv.measured or not self.fused \
+                or state.__class__ is not PowertrainState or iv.wind_mps is not None \
+                or iv.curvature_1pm is not None or self.motor.partial_k:
+            return None
+        fn = _bk.compiled('bev_step')
+        return (fn, True) if fn is not None else (_bk.bev_step, False)
+
+    def _fused_constants(self):
+        """(kernel arguments after the interval as arrays, the same as lists), built once."""
+        fc = self.__dict__.get('_fc')
+        if fc is None:
+            bk, road, m, b = _bk, self.road, self.motor, self.battery
+            cf = np.zeros(bk.N_CONFIG)
+            cf[bk.C_MT], cf[bk.C_C0] = road.inertial_mass_kg, road.c0_n
+            cf[bk.C_C1], cf[bk.C_C2], cf[bk.C_M] = road.c1_nspm, road.c2_ns2pm2, road.mass_kg
+            cf[bk.C_WIND], cf[bk.C_CCR], cf[bk.C_G] = (road.wind_mps, road.cornering_coefficient,
+                                                       road.g)
+            cf[bk.C_RW], cf[bk.C_ETA], cf[bk.C_RATIO] = (self.wheel_radius_m, self.efficiency,
+                                                         self.ratio)
+            cf[bk.C_REGEN], cf[bk.C_REGEN_MIN] = self.regen_fraction, self.regen_min_speed_mps
+            cf[bk.C_PEAK], cf[bk.C_BASE] = m.peak_torque_nm, m.base_speed_radps
+            cf[bk.C_WMAX] = m.max_speed_radps
+            cf[bk.C_KM0:bk.C_KM6 + 1] = m.k
+            cf[bk.C_AUX], cf[bk.C_CAP] = self.aux_power_w, b.capacity_c
+            cf[bk.C_SOCMIN], cf[bk.C_SOCMAX] = b.soc_min, b.soc_max
+            args = (cf,) + tuple(b.kernel_args())
+            fc = self._fc = (args, [a.tolist() for a in args])
+        return fc
+
+    def _run_step(self, fn, compiled, iv, state):
+        """One interval by ``bev_kernel.bev_step`` (``fn``): outputs as floats, state."""
+        args, args_l = self._fused_constants()
+        bk = _bk
+        if compiled:
+            b = self.__dict__.get('_buffers')
+            if b is None:
+                b = self._buffers = (np.zeros(bk.N_INTERVAL), np.zeros(bk.N_OUT))
+            ivec, res = b
+            ivec[0], ivec[1], ivec[2], ivec[3], ivec[4], ivec[5] = (
+                iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad, state.soc)
+            fast(fn)(ivec, *args, res)
+            vals = res.tolist()
+        else:
+            vals = [0.0] * bk.N_OUT
+            fn([iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad, state.soc],
+               *args_l, vals)
+        for k in bk.FLAGS:
+            vals[k] = vals[k] > 0.5
+        for k in bk.INTS:
+            vals[k] = int(vals[k])
+        return dict(zip(bk.OUTPUTS, vals)), state.evolve(soc=vals[bk.O_SOC])
+
     def run(self, iv, state):
-        """Backward BEV chain, P_l = P_m + P_aux (2.38); measured values override it."""
+        """Backward BEV chain, P_l = P_m + P_aux (2.38); measured values override it.
+
+        One interval without measured inputs runs as one kernel call
+        (:mod:`energy_models.bev_kernel`).
+        """
+        got = self._fused(iv, state)
+        if got is not None:
+            return self._run_step(got[0], got[1], iv, state)
         f_w, out = _common(iv, self.road)
         mo = _motor.motor_operation(self.motor, f_w, iv.speed_mps, self.ratio,
                                     self.wheel_radius_m, self.efficiency, self.regen_fraction,
