@@ -197,18 +197,24 @@ class Icev(Powertrain):
         return cf
 
     def _fused_constants(self):
-        """(kernel arguments after the interval as arrays, the same as lists), built once."""
+        """(key, kernel arguments after the interval as arrays, the same as lists).
+
+        Rebuilt when one of the attributes they are made of is replaced (the key).
+        """
+        key = (self.road, self.engine, self.gearbox, self.wheel_radius_m, self.efficiency,
+               self.lockup_speed_mps, self.unlocked_efficiency, self.load_shift,
+               self.shift_loads, self.shift_map)
         fc = self.__dict__.get('_fc')
-        if fc is None:
+        if fc is None or fc[0] != key:
             gb = self.gearbox
             args = (self._kernel_config(),) + tuple(np.ascontiguousarray(x, dtype=float) for x in (
                 gb.upshift_mps, gb.downshift_mps, gb.overall_ratios))
-            fc = self._fc = (args, [a.tolist() for a in args])
+            fc = self._fc = (key, args, [a.tolist() for a in args])
         return fc
 
     def _run_step(self, fn, compiled, iv, state):
         """One interval by ``icev_kernel.icev_step`` (``fn``): outputs as floats, state."""
-        args, args_l = self._fused_constants()
+        _, args, args_l = self._fused_constants()
         ik = _ik
         if compiled:
             b = self.__dict__.get('_buffers')
@@ -231,7 +237,7 @@ class Icev(Powertrain):
 
     def _run_rows(self, fn, iv, state):
         """The batch's intervals by the compiled ``icev_kernel.icev_rows`` (``fn``)."""
-        args, _ = self._fused_constants()
+        _, args, _ = self._fused_constants()
         ik = _ik
         n = len(iv)
         per = [np.ascontiguousarray(np.broadcast_to(x, (n,)), dtype=float) for x in (
@@ -340,9 +346,14 @@ class Bev(Powertrain):
         return (fn, True) if fn is not None else (_bk.bev_step, False)
 
     def _fused_constants(self):
-        """(kernel arguments after the interval as arrays, the same as lists), built once."""
+        """(key, kernel arguments after the interval as arrays, the same as lists).
+
+        Rebuilt when one of the attributes they are made of is replaced (the key).
+        """
+        key = (self.road, self.motor, self.battery, self.wheel_radius_m, self.efficiency,
+               self.ratio, self.regen_fraction, self.regen_min_speed_mps, self.aux_power_w)
         fc = self.__dict__.get('_fc')
-        if fc is None:
+        if fc is None or fc[0] != key:
             bk, road, m, b = _bk, self.road, self.motor, self.battery
             cf = np.zeros(bk.N_CONFIG)
             cf[bk.C_MT], cf[bk.C_C0] = road.inertial_mass_kg, road.c0_n
@@ -358,12 +369,12 @@ class Bev(Powertrain):
             cf[bk.C_AUX], cf[bk.C_CAP] = self.aux_power_w, b.capacity_c
             cf[bk.C_SOCMIN], cf[bk.C_SOCMAX] = b.soc_min, b.soc_max
             args = (cf,) + tuple(b.kernel_args())
-            fc = self._fc = (args, [a.tolist() for a in args])
+            fc = self._fc = (key, args, [a.tolist() for a in args])
         return fc
 
     def _run_step(self, fn, compiled, iv, state):
         """One interval by ``bev_kernel.bev_step`` (``fn``): outputs as floats, state."""
-        args, args_l = self._fused_constants()
+        _, args, args_l = self._fused_constants()
         bk = _bk
         if compiled:
             b = self.__dict__.get('_buffers')

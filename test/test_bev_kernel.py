@@ -166,3 +166,17 @@ def test_switched_off_by_the_environment():
                          cwd=ROOT, check=False, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == 'ok'
+
+
+def test_replaced_attributes_reach_the_kernel():
+    """Auxiliary load and regenerative share replaced after the first steps: the chain's."""
+    t, v, s = cycle('udds')
+    pt = powertrain('bev_compact')
+    _steps(pt, t[:100], v[:100], s[:100])
+    pt.aux_power_w, pt.regen_fraction = 2500.0, 0.5
+    fused, _ = _steps(pt, t, v, s)
+    pt.fused = False
+    chain, _ = _steps(pt, t, v, s)
+    assert fused == chain
+    assert all(r['terminal_power_w'] == r['motor_power_w'] + 2500.0 for r in fused
+               if not r['battery_clipped'])

@@ -243,3 +243,19 @@ def test_switched_off_by_the_environment():
                          cwd=ROOT, check=False, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == 'ok'
+
+
+def test_replaced_attributes_reach_the_kernel():
+    """An engine, shift map or efficiency replaced after the first steps: the chain's numbers."""
+    import dataclasses
+    t, v, s = cycle('us06')
+    pt = powertrain('icev_compact')
+    first, _ = _steps(pt, t[:200], v[:200], s[:200])
+    pt.engine = dataclasses.replace(pt.engine, stop_start=True, aux_power_w=900.0)
+    pt.shift_map, pt.efficiency = (0.5, 150.0, 400.0), 0.85
+    fused, _ = _steps(pt, t, v, s)
+    pt.fused = False
+    chain, _ = _steps(pt, t, v, s)
+    _assert_same_rows(chain, fused)
+    assert fused != first[:len(fused)]
+    assert any(r['engine_mode'] == MODE_OFF for r in fused)
