@@ -49,6 +49,7 @@ from . import motor as _motor
 from .battery_kernel import N_BATTERY
 from .drivetrain import select_gears
 from .elementwise import as_values, ops
+from .interval_kernel import road_config
 from .jit import fast
 from .params import BOOL, ConfigError, FLOAT, FLOAT_LIST, Param, STR
 from .vehicle import _common, _source, Powertrain, PowertrainState, SOURCE_MEASURED_POWER
@@ -327,10 +328,7 @@ class Bicycle(Powertrain):
         """The configuration vector ``ebike_kernel.C_*`` (road, chain drive and rider)."""
         ek, road, c = _ek, self.road, self.cyclist
         cf = np.zeros(ek.N_CONFIG)
-        cf[ek.C_MT], cf[ek.C_C0], cf[ek.C_C1] = road.inertial_mass_kg, road.c0_n, road.c1_nspm
-        cf[ek.C_C2], cf[ek.C_M], cf[ek.C_WIND] = road.c2_ns2pm2, road.mass_kg, road.wind_mps
-        cf[ek.C_CCR], cf[ek.C_G] = road.cornering_coefficient, road.g
-        cf[ek.C_RW], cf[ek.C_ETA] = self.wheel_radius_m, self.efficiency
+        road_config(cf, ek, road, self.wheel_radius_m, self.efficiency)
         cf[ek.C_EREF], cf[ek.C_ESLOPE], cf[ek.C_WREF] = c.e_ref, c.e_slope, c.omega_ref
         cf[ek.C_REST], cf[ek.C_K0], cf[ek.C_O2] = c.rest_power_w, c.k0, c.o2_energy_jpl
         cf[ek.C_CP], cf[ek.C_WP], cf[ek.C_PMAX] = c.cp_w, c.w_prime_j, c.p_max_w

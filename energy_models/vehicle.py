@@ -18,7 +18,7 @@ from . import icev_kernel as _ik
 from . import motor as _motor
 from . import road_load as _road_load
 from .elementwise import ops
-from .jit import fast
+from .interval_kernel import call_interval, road_config
 from .params import FLOAT, Param, STR
 
 PARAMETERS = (
@@ -172,10 +172,7 @@ class Icev(Powertrain):
         """The configuration vector ``icev_kernel.C_*`` (road, drivetrain, gearbox, engine)."""
         ik, road, e = _ik, self.road, self.engine
         cf = np.zeros(ik.N_CONFIG)
-        cf[ik.C_MT], cf[ik.C_C0], cf[ik.C_C1] = road.inertial_mass_kg, road.c0_n, road.c1_nspm
-        cf[ik.C_C2], cf[ik.C_M], cf[ik.C_WIND] = road.c2_ns2pm2, road.mass_kg, road.wind_mps
-        cf[ik.C_CCR], cf[ik.C_G] = road.cornering_coefficient, road.g
-        cf[ik.C_RW], cf[ik.C_ETA] = self.wheel_radius_m, self.efficiency
+        road_config(cf, ik, road, self.wheel_radius_m, self.efficiency)
         cf[ik.C_LOCKUP], cf[ik.C_ETA_OPEN] = self.lockup_speed_mps, self.unlocked_efficiency
         cf[ik.C_LOAD_SHIFT] = self.load_shift
         cf[ik.C_UP_LOAD], cf[ik.C_DOWN_LOAD] = self.shift_loads
@@ -215,25 +212,8 @@ class Icev(Powertrain):
     def _run_step(self, fn, compiled, iv, state):
         """One interval by ``icev_kernel.icev_step`` (``fn``): outputs as floats, state."""
         _, args, args_l = self._fused_constants()
-        ik = _ik
-        if compiled:
-            b = self.__dict__.get('_buffers')
-            if b is None:
-                b = self._buffers = (np.zeros(ik.N_INTERVAL), np.zeros(ik.N_OUT))
-            ivec, res = b
-            ivec[0], ivec[1], ivec[2], ivec[3], ivec[4], ivec[5] = (
-                iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad, state.gear)
-            gear = fast(fn)(ivec, *args, res)
-            vals = res.tolist()
-        else:
-            vals = [0.0] * ik.N_OUT
-            gear = fn([iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad,
-                       state.gear], *args_l, vals)
-        for k in ik.FLAGS:
-            vals[k] = vals[k] > 0.5
-        for k in ik.INTS:
-            vals[k] = int(vals[k])
-        return dict(zip(ik.OUTPUTS, vals)), state.evolve(gear=gear)
+        out, gear = call_interval(self, fn, compiled, _ik, iv, state.gear, args, args_l)
+        return out, state.evolve(gear=gear)
 
     def _run_rows(self, fn, iv, state):
         """The batch's intervals by the compiled ``icev_kernel.icev_rows`` (``fn``)."""
@@ -356,12 +336,8 @@ class Bev(Powertrain):
         if fc is None or fc[0] != key:
             bk, road, m, b = _bk, self.road, self.motor, self.battery
             cf = np.zeros(bk.N_CONFIG)
-            cf[bk.C_MT], cf[bk.C_C0] = road.inertial_mass_kg, road.c0_n
-            cf[bk.C_C1], cf[bk.C_C2], cf[bk.C_M] = road.c1_nspm, road.c2_ns2pm2, road.mass_kg
-            cf[bk.C_WIND], cf[bk.C_CCR], cf[bk.C_G] = (road.wind_mps, road.cornering_coefficient,
-                                                       road.g)
-            cf[bk.C_RW], cf[bk.C_ETA], cf[bk.C_RATIO] = (self.wheel_radius_m, self.efficiency,
-                                                         self.ratio)
+            road_config(cf, bk, road, self.wheel_radius_m, self.efficiency)
+            cf[bk.C_RATIO] = self.ratio
             cf[bk.C_REGEN], cf[bk.C_REGEN_MIN] = self.regen_fraction, self.regen_min_speed_mps
             cf[bk.C_PEAK], cf[bk.C_BASE] = m.peak_torque_nm, m.base_speed_radps
             cf[bk.C_WMAX] = m.max_speed_radps
@@ -375,25 +351,8 @@ class Bev(Powertrain):
     def _run_step(self, fn, compiled, iv, state):
         """One interval by ``bev_kernel.bev_step`` (``fn``): outputs as floats, state."""
         _, args, args_l = self._fused_constants()
-        bk = _bk
-        if compiled:
-            b = self.__dict__.get('_buffers')
-            if b is None:
-                b = self._buffers = (np.zeros(bk.N_INTERVAL), np.zeros(bk.N_OUT))
-            ivec, res = b
-            ivec[0], ivec[1], ivec[2], ivec[3], ivec[4], ivec[5] = (
-                iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad, state.soc)
-            fast(fn)(ivec, *args, res)
-            vals = res.tolist()
-        else:
-            vals = [0.0] * bk.N_OUT
-            fn([iv.t_s, iv.dt_s, iv.speed_mps, iv.accel_mps2, iv.slope_rad, state.soc],
-               *args_l, vals)
-        for k in bk.FLAGS:
-            vals[k] = vals[k] > 0.5
-        for k in bk.INTS:
-            vals[k] = int(vals[k])
-        return dict(zip(bk.OUTPUTS, vals)), state.evolve(soc=vals[bk.O_SOC])
+        out, _ = call_interval(self, fn, compiled, _bk, iv, state.soc, args, args_l)
+        return out, state.evolve(soc=out[_bk.OUTPUTS[_bk.O_SOC]])
 
     def run(self, iv, state):
         """Backward BEV chain, P_l = P_m + P_aux (2.38); measured values override it.

@@ -87,3 +87,37 @@ def read_like_reference(path, want_msgs, want_bad):
     assert_frames_equal(got, want)
     assert channels.tolist() == [m.channel for m in want_msgs]
     return got, channels, report
+
+
+def run_without_numba(code):
+    """Run Python ``code`` in a subprocess with ``VEHICLE_ENERGY_NUMBA=0``; it must print ok."""
+    import os
+    import subprocess
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, VEHICLE_ENERGY_NUMBA='0',
+               PYTHONPATH=os.pathsep.join([root, os.path.join(root, 'test')]))
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
+                         cwd=root, check=False, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == 'ok'
+
+
+def steps_with_restart(pt, t, v, s, state_cls, at=300):
+    """Online steps over a profile, the estimator restarted from its JSON state at ``at``.
+
+    Returns (the output rows, the last estimator).
+    """
+    import json
+    from energy_models import OnlineEstimator
+    from energy_models.estimator import EstimatorState
+    est = OnlineEstimator(pt)
+    rows = []
+    for k in range(len(t)):
+        if k == at:
+            saved = json.loads(json.dumps(est.state.to_dict()))
+            est = OnlineEstimator(pt, EstimatorState.from_dict(saved, state_cls))
+        r = est.step(t[k], v[k], s[k])
+        if r.outputs is not None:
+            rows.append(r.outputs)
+    return rows, est

@@ -7,14 +7,12 @@ motor and battery limits active.
 import json
 import math
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from energy_models import bev_kernel as bk, OnlineEstimator, simulate
-from helpers import cycle, powertrain
+from helpers import cycle, powertrain, run_without_numba
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -160,12 +158,7 @@ def test_switched_off_by_the_environment():
         '    rows.append([est.step(t[k], v[k], s[k]).outputs for k in range(400)])\n'
         'assert rows[0] == rows[1]\n'
         'print("ok")\n')
-    env = dict(os.environ, VEHICLE_ENERGY_NUMBA='0',
-               PYTHONPATH=os.pathsep.join([ROOT, os.path.join(ROOT, 'test')]))
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
-                         cwd=ROOT, check=False, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == 'ok'
+    run_without_numba(code)
 
 
 def test_replaced_attributes_reach_the_kernel():

@@ -7,8 +7,6 @@ limit active; the batch's compiled loop against the step and the element-wise ba
 import json
 import math
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -16,7 +14,7 @@ import pytest
 from energy_models import ebike_kernel as ek, OnlineEstimator, simulate
 from energy_models.bicycle import CyclistState
 from energy_models.cyclist import WBAL_MODELS
-from helpers import cycle, powertrain
+from helpers import cycle, powertrain, run_without_numba, steps_with_restart
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -133,17 +131,7 @@ def test_every_wbal_model_tracked_and_state_round_trip(config):
     for fused in (False, True):
         pt = powertrain(config, 'cyclist.critical_power_w=150', 'cyclist.w_prime_j=5000')
         pt.wbal_models, pt.fused = WBAL_MODELS, fused
-        est = OnlineEstimator(pt)
-        rows = []
-        for k in range(len(t)):
-            if k == 300:
-                saved = json.loads(json.dumps(est.state.to_dict()))
-                from energy_models.estimator import EstimatorState
-                est = OnlineEstimator(pt, EstimatorState.from_dict(saved, CyclistState))
-            r = est.step(t[k], v[k], s[k])
-            if r.outputs is not None:
-                rows.append(r.outputs)
-        runs.append((rows, est))
+        runs.append(steps_with_restart(pt, t, v, s, CyclistState))
     _assert_same_rows(runs[0][0], runs[1][0])
     _assert_same_state(runs[0][1].state, runs[1][1].state)
     rows = runs[1][0]
@@ -258,9 +246,4 @@ def test_switched_off_by_the_environment():
         '    rows.append([est.step(t[k], 0.35 * v[k], s[k]).outputs for k in range(400)])\n'
         'assert rows[0] == rows[1]\n'
         'print("ok")\n')
-    env = dict(os.environ, VEHICLE_ENERGY_NUMBA='0',
-               PYTHONPATH=os.pathsep.join([ROOT, os.path.join(ROOT, 'test')]))
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
-                         cwd=ROOT, check=False, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == 'ok'
+    run_without_numba(code)

@@ -6,15 +6,13 @@ engine limit active; the batch's compiled loop against the step and the element-
 """
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from energy_models import icev_kernel as ik, OnlineEstimator, simulate
 from energy_models.engine import MODE_CUTOFF, MODE_IDLE, MODE_OFF, MODE_SLIP
-from helpers import cycle, powertrain
+from helpers import cycle, powertrain, run_without_numba, steps_with_restart
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -161,23 +159,13 @@ def test_batch_in_chunks_carries_the_gear():
 
 def test_state_round_trip_midway():
     """A JSON restart midway (gear in the state file) gives the chain's numbers."""
-    from energy_models.estimator import EstimatorState
     from energy_models import PowertrainState
     t, v, s = cycle('us06')
     runs = []
     for fused in (False, True):
         pt = powertrain('icev_compact')
         pt.fused = fused
-        est = OnlineEstimator(pt)
-        rows = []
-        for k in range(len(t)):
-            if k == 300:
-                saved = json.loads(json.dumps(est.state.to_dict()))
-                est = OnlineEstimator(pt, EstimatorState.from_dict(saved, PowertrainState))
-            r = est.step(t[k], v[k], s[k])
-            if r.outputs is not None:
-                rows.append(r.outputs)
-        runs.append((rows, est))
+        runs.append(steps_with_restart(pt, t, v, s, PowertrainState))
     _assert_same_rows(runs[0][0], runs[1][0])
     assert runs[0][1].state.to_dict() == runs[1][1].state.to_dict()
 
@@ -237,12 +225,7 @@ def test_switched_off_by_the_environment():
         '    rows.append([est.step(t[k], v[k], s[k]).outputs for k in range(400)])\n'
         'assert rows[0] == rows[1]\n'
         'print("ok")\n')
-    env = dict(os.environ, VEHICLE_ENERGY_NUMBA='0',
-               PYTHONPATH=os.pathsep.join([ROOT, os.path.join(ROOT, 'test')]))
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
-                         cwd=ROOT, check=False, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == 'ok'
+    run_without_numba(code)
 
 
 def test_replaced_attributes_reach_the_kernel():
