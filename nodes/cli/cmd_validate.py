@@ -51,6 +51,10 @@ def register(subparsers):
                            help='also the engine-family calibration: one efficiency factor '
                                 'per family fitted on measured tests of training siblings '
                                 '(uses measured data, not specs)')
+            q.add_argument('--floor', action='store_true',
+                           help='also the floor no spec-sheet model can go below: the '
+                                'test-retest scatter and the spec twins of the list '
+                                '(nodes.validation.floor)')
             q.add_argument('--limit', type=int, default=0, metavar='N',
                            help='the first N vehicles of the list only')
         q.set_defaults(func=_list_command(name))
@@ -87,7 +91,7 @@ def _list_command(name):
     def run(args):
         from nodes.validation import report
         _check_png(args.plot)
-        listed = nogeo = family_text = fam = None
+        listed = nogeo = family_text = fam = floor_text = None
         selection = _raw_selection(args.raw_list, name)
         if name == 'epa':
             from nodes.validation import epa
@@ -107,6 +111,11 @@ def _list_command(name):
                 family_text = text.split('\n', 2)[2]
                 from nodes.validation import family
                 fam = family.summary(cal)
+            if args.floor:
+                from nodes.validation import rawlist
+                floor_text, floor_summary = _floor(
+                    rows, records, epa.spec_table(specs), not args.no_geometry, whole,
+                    rawlist.repeat_rows(selection) if selection else None)
         else:
             rows = selection.rows if selection else None
             records = report.bev_records(rows)
@@ -124,6 +133,8 @@ def _list_command(name):
             s['without_geometry'] = report.summary(nogeo)
         if fam is not None:
             s['family_calibration'] = {k: {'mean_abs': v[0], 'n': v[1]} for k, v in fam.items()}
+        if floor_text is not None:
+            s['floor'] = floor_summary
         joined = None
         if name == 'epa' and specs != ():
             joined = sum(1 for r in records if r.get('spec_line'))
@@ -165,6 +176,8 @@ def _list_command(name):
             if family_text:
                 print('\nengine-family calibration (measured tests of siblings, not specs)',
                       family_text, sep='\n\n')
+            if floor_text:
+                print('', floor_text, sep='\n')
             if name == 'bev':
                 for row, why in report.bev_excluded(rows):
                     print(f"excluded {row['make']} {row['model']} "
@@ -173,6 +186,18 @@ def _list_command(name):
             print(f'plot: {args.plot}')
         return 0
     return run
+
+
+def _floor(rows, records, table, geometry, whole, repeats):
+    """(markdown, JSON summary) of ``validate epa --floor`` (:mod:`nodes.validation.floor`).
+
+    ``repeats``: the repeated tests of a raw list (``--list``), None for the shipped ones.
+    """
+    from nodes.validation import floor
+    study = floor.floor_study(rows, records, table, repeats, geometry=geometry, siblings=whole)
+    text = floor.floor_section(rows, records, table, study)
+    keep = {k: v for k, v in study.items() if k not in ('sets', 'noise')}
+    return text.split('\n', 2)[2], keep
 
 
 def _raw_selection(path, name):

@@ -106,9 +106,13 @@ COLUMNS = {
     'Target Coef C (lbf/mph**2)': ('Target Coef C', 'Target C (lbf/mph**2)',
                                    'Target Coef C (lbf/mph^2)', 'Target Coef C (lbf/mph2)',
                                    'Target Coefficient C (lbf/mph**2)'),
+    'Test Number': ('Test No', 'Test #'),
 }
+# 'Test Number' tells a repeated test from the same test listed twice (the 2022 list has
+# 25 such rows, e.g. a police and a civilian version): the test-retest scatter
+# (nodes.validation.floor) counts distinct test numbers only
 OPTIONAL = ('Model Year', 'DT-Inertia Work Ratio Rating', 'DT-Absolute Speed Change Ratg',
-            'DT-Energy Economy Rating')
+            'DT-Energy Economy Rating', 'Test Number')
 
 HYBRID_NAMES = re.compile(r'hybrid|prius|insight|ioniq|niro|plug|phev|\d{3}h\b|recharge|'
                           r'energi|\d{3}e\b|prime|(?<!m)hev|\bt8\b|nsx|revero|sienna|venza', re.I)
@@ -188,6 +192,9 @@ class Selection:
     dropped_vehicles: collections.Counter
     notes: list = dataclasses.field(default_factory=list)
     model_year: str = ''            # the most common 'Model Year' of the tests ('' if none)
+    # per row of ``rows`` (gasoline only): the raw tests averaged into it,
+    # {'FTP': [test rows], 'HWY': [test rows]} (:func:`repeat_rows` writes the repeats)
+    tests: list = dataclasses.field(default_factory=list)
 
     def report_lines(self):
         """Human-readable lines: tests read, vehicles kept, every reason with its count."""
@@ -556,8 +563,63 @@ def select_gasoline(rows):
         for test, kind in (('ftp', 'FTP'), ('hwfe', 'HWY')):
             for name, text in drive_quality(tests[kind]).items():
                 row[f'{test}_{name}'] = text
-        out.append(row)
-    return Selection(_sort(out), len(rows), dropped, vehicles, model_year=model_year(rows))
+        out.append((row, tests))
+    out = _sort_with_tests(out)
+    return Selection([r for r, _ in out], len(rows), dropped, vehicles,
+                     model_year=model_year(rows), tests=[t for _, t in out])
+
+
+def _sort_with_tests(pairs):
+    order = _sort([dict(r, _i=i) for i, (r, _) in enumerate(pairs)])
+    return [pairs[r['_i']] for r in order]
+
+
+# the shipped repeats of the gasoline subset (config/validation/epa_2022_gasoline_repeats.csv):
+# one row per distinct test of a vehicle with two or more distinct tests of one kind; the
+# vehicle's key columns as in the subset, then the test's results
+REPEAT_COLUMNS = ['test_vehicle_id', 'configuration', 'etw_lb', 'axle_ratio', 'nv_ratio',
+                  'target_a_lbf', 'target_b_lbf_per_mph', 'target_c_lbf_per_mph2',
+                  'test_number', 'test', 'fe_mpg', 'bag2_mpg', 'bag3_mpg']
+REPEAT_KEY = REPEAT_COLUMNS[:8]
+
+
+def distinct_tests(tests):
+    """The tests of a list of test rows with the same test listed twice kept once.
+
+    Two rows with the same non-empty ``Test Number`` are one test (the list repeats a test
+    for every version it represents); rows without a number are all kept.
+    """
+    seen, out = set(), []
+    for t in tests:
+        number = (t.get('Test Number') or '').strip()
+        if number and number in seen:
+            continue
+        seen.add(number)
+        out.append(t)
+    return out
+
+
+def repeat_rows(selection):
+    """Rows (:data:`REPEAT_COLUMNS`) of every distinct test of a repeated kind.
+
+    For each selected gasoline vehicle and test kind (``FTP``, ``HWY``) with two or more
+    distinct tests (:func:`distinct_tests`), one row per test: the FTP's adjusted fuel
+    economy and bags 2 and 3, the HWFE's fuel economy [mpg], as the list gives them.
+    """
+    out = []
+    for row, tests in zip(selection.rows, selection.tests):
+        for kind in ('FTP', 'HWY'):
+            kept = distinct_tests(tests[kind])
+            if len(kept) < 2:
+                continue
+            for t in kept:
+                r = {k: row[k] for k in REPEAT_KEY}
+                r.update(test_number=(t.get('Test Number') or '').strip(), test=kind,
+                         fe_mpg=t['RND_ADJ_FE'].strip(),
+                         bag2_mpg=t['FE Bag 2'].strip() if kind == 'FTP' else '',
+                         bag3_mpg=t['FE Bag 3'].strip() if kind == 'FTP' else '')
+                out.append(r)
+    return out
 
 
 def model_year(rows):
