@@ -121,8 +121,8 @@ def retest_scatter(repeats, rows=None):
                     'sigma': sigma, 'perfect': float(np.mean(per_row)) if rows else math.nan,
                     'repeated': sum(1 for k in n if k > 1), 'per_row': per_row}
     out['both'] = 0.5 * (out['udds']['perfect'] + out['hwfet']['perfect'])
-    out['per_row'] = [0.5 * (u + h) for u, h in zip(out['udds']['per_row'],
-                                                      out['hwfet']['per_row'])]
+    out['per_row'] = [0.5 * (u + h)
+                      for u, h in zip(out['udds']['per_row'], out['hwfet']['per_row'])]
     return out
 
 
