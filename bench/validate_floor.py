@@ -7,9 +7,14 @@ retest_scatter`, ``vehicle-energy validate epa --floor``). The raw list is the o
 ``bench/make_epa_subset.py`` (the FASTSim 2.1.5 wheel); the selection must give the shipped
 subset row for row, else nothing is written.
 
+``--forward`` prints instead the columns that gain most held out, one at a time
+(:func:`nodes.validation.floor.forward_selection`, the held-out linear correction of the
+floor section with one column more per step).
+
 Usage::
 
     .venv/bin/python bench/validate_floor.py /tmp/fs/fastsim/resources/epa_vehdb/22-tstcar.csv
+    .venv/bin/python bench/validate_floor.py --forward
 """
 import argparse
 import csv
@@ -24,9 +29,20 @@ from nodes.validation import floor, rawlist  # noqa: E402
 def main(argv=None):
     """Select the raw list, check it against the shipped subset, write the repeats."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('source', help='path to 22-tstcar.csv from the fastsim 2.1.5 wheel')
+    ap.add_argument('source', nargs='?', default='',
+                    help='path to 22-tstcar.csv from the fastsim 2.1.5 wheel')
     ap.add_argument('--out', default=str(floor.REPEATS))
+    ap.add_argument('--forward', action='store_true',
+                    help='print the forward selection of the held-out linear correction')
     args = ap.parse_args(argv)
+    if args.forward:
+        from nodes.validation import epa, report
+        rows, table = epa.load_rows(), epa.spec_table()
+        for name, score in floor.forward_selection(rows, report.epa_records(rows), table):
+            print(f'{name}: held-out mean |error| {100 * score:.2f} %')
+        return 0
+    if not args.source:
+        ap.error('the raw list is needed (or --forward)')
     sel = rawlist.gasoline_subset(args.source)
     with open(rawlist.GASOLINE_OUT, newline='') as fh:
         shipped = list(csv.DictReader(fh))

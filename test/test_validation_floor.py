@@ -155,3 +155,21 @@ def test_validate_epa_floor_cli(capsys):
     assert main(['validate', 'epa', '--floor', '--limit', '40']) == 0
     out = capsys.readouterr().out
     assert 'a perfect model' in out and '| near-twins (5 %) |' in out
+
+
+def test_heldout_linear_correction_removes_a_linear_error_out_of_sample():
+    from nodes.validation.report import FEATURE_NAMES, feature_columns
+    rows = epa.load_rows()[:60]
+    table = epa.spec_table()
+    disp = feature_columns(rows, table)[FEATURE_NAMES.index('displacement')]
+    recs = [_rec('training' if i % 2 == 0 else 'held-out',
+                 udds=(30.0 * (1.01 + 0.03 * d), 30.0), hwfet=(40.0 * (0.98 - 0.02 * d), 40.0))
+            for i, d in enumerate(disp)]
+    before, after = floor.heldout_linear_correction(rows, recs, table)
+    held = [r for r in recs if r['split'] == 'held-out']
+    assert before == pytest.approx(floor.mean_abs(held, 'err'))
+    assert after < 1e-6 < before
+    # the constant alone leaves the displacement part; the first column chosen is it
+    steps = floor.forward_selection(rows, recs, table, steps=1)
+    assert steps[0][0] == 'constant' and steps[0][1] > 0.005
+    assert steps[1][0] == 'displacement' and steps[1][1] < 1e-6

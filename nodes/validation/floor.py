@@ -7,10 +7,10 @@ Two parts of the measured fuel economy no model of the list's inputs can reprodu
   :mod:`nodes.validation.rawlist`); the shipped repeats
   (``config/validation/epa_2022_gasoline_repeats.csv``, :func:`load_repeats`) give the
   spread of one test about another. A pair of distinct tests whose results differ by more
-  than :data:`MODE_GAP` is not a repeat of one test but a test in another driver-selectable
-  mode (the list's largest repeat differences, 16-50 %, are the Hyundai N, Genesis, Kia
-  Stinger, Subaru WRX and BRZ pairs with consecutive test numbers); they are counted
-  apart. With the single-test standard deviation s of ln(fuel economy) estimated from the
+  than :data:`MODE_GAP` (|ln ratio|) is not a repeat of one test but a test in another
+  driver-selectable mode (most of the list's pairs above it, 15-41 %, are the Hyundai N,
+  Genesis, Kia Stinger, Subaru WRX and BRZ pairs with consecutive test numbers); they are
+  counted apart. With the single-test standard deviation s of ln(fuel economy) estimated from the
   pair differences d (s = mean |d| √π / 2 for normal d = x₁ − x₂), a perfect model's
   expected |error| on a vehicle with n averaged tests is s √(2 / (π n)).
 - **Spec twins** (:func:`twin_groups`): vehicles whose model inputs are identical
@@ -227,7 +227,10 @@ def mean_abs(records, key):
     return float(np.mean(e)) if e else math.nan
 
 
-TOLERANCES = (0.0, 0.05)     # the floors of the page: exact twins, near-twins within 5 %
+# the floors of the page: exact twins, near-twins within 5 % (the table per class and
+# transmission), and wider tolerances (the decomposition: how the spread about a group's
+# mean approaches the test-retest scatter as the groups grow)
+TOLERANCES = (0.0, 0.05, 0.02, 0.10, 0.20)
 
 
 def _label(tol):
@@ -283,19 +286,21 @@ def decomposition_table(sets, labels):
     return '\n'.join(lines)
 
 
-def heldout_linear_correction(rows, records, table):
+def heldout_linear_correction(rows, records, table, columns=None):
     """Held-out mean |error| after a linear correction fitted on the training rows only.
 
-    The columns of :func:`nodes.validation.report.feature_columns` (list and spec table)
-    and a constant, per cycle, fitted by least absolute deviations (iteratively
-    reweighted least squares, 50 steps) on the training records, scored on the held-out
-    ones: what a spec-sheet correction of this form at most gains out of sample. Returns
-    (before, after).
+    The columns of :func:`nodes.validation.report.feature_columns` (list and spec table;
+    ``columns``: their indices, default all) and a constant, per cycle, fitted by least
+    absolute deviations (iteratively reweighted least squares, 50 steps) on the training
+    records, scored on the held-out ones: what a spec-sheet correction of this form at most
+    gains out of sample. Returns (before, after).
     """
     from nodes.validation.report import feature_columns
     pairs = [(r, x) for r, x in zip(rows, records) if 'udds_err' in x]
     rs, recs = [r for r, _ in pairs], [x for _, x in pairs]
-    x = np.column_stack([np.ones(len(rs))] + feature_columns(rs, table))
+    cols = feature_columns(rs, table)
+    cols = cols if columns is None else [cols[i] for i in columns]
+    x = np.column_stack([np.ones(len(rs))] + cols)
     train = np.array([r['split'] == 'training' for r in recs])
     before, after = [], []
     for cyc in CYCLES:
@@ -307,6 +312,25 @@ def heldout_linear_correction(rows, records, table):
         before.append(np.abs(y[~train]))
         after.append(np.abs(y[~train] - x[~train] @ b))
     return float(np.concatenate(before).mean()), float(np.concatenate(after).mean())
+
+
+def forward_selection(rows, records, table, steps=6):
+    """The columns that gain most held out, one at a time: [(name, held-out mean |error|)].
+
+    Greedy: each step adds the column of :data:`nodes.validation.report.FEATURE_NAMES`
+    whose :func:`heldout_linear_correction` with the columns chosen so far is lowest. The
+    first entry is the constant alone (the median shift per cycle).
+    """
+    from nodes.validation.report import FEATURE_NAMES
+    n = len(FEATURE_NAMES) if table else len(FEATURE_NAMES) - 5
+    chosen = []
+    out = [('constant', heldout_linear_correction(rows, records, table, [])[1])]
+    for _ in range(min(steps, n)):
+        score, best = min((heldout_linear_correction(rows, records, table, chosen + [i])[1], i)
+                          for i in range(n) if i not in chosen)
+        chosen.append(best)
+        out.append((FEATURE_NAMES[best], score))
+    return out
 
 
 def concentration_table(rows, frecs):
@@ -365,14 +389,17 @@ def floor_study(rows, records, table, repeats=None, geometry=True, siblings=None
     groups = {tol: twin_groups(sigs, tol) for tol in TOLERANCES}
     sets = [floor_records(records, groups[tol]) for tol in TOLERANCES]
     mode_twins = collections.Counter()
+    mode_share = 0.0
     for g in groups[0.0]:
         rs = [records[i] for i in g if 'udds_err' in records[i]]
         if rs and any(math.log(max(r[f'{c}_meas'] for r in rs) / min(r[f'{c}_meas'] for r in rs))
                       > MODE_GAP for c in CYCLES):
             mode_twins[rows[g[0]]['make'].upper()] += 1
+            mode_share += sum(sets[0][i]['floor'] for i in g)
     out = {'same_vehicle': sum(len(g) for g in groups[0.0]
                                if len({rows[i]['test_vehicle_id'] for i in g}) == 1),
            'mode_twins': dict(sorted(mode_twins.items(), key=lambda kv: (-kv[1], kv[0]))),
+           'mode_floor': mode_share / max(1, len(rows)),
            'scatter': {c: {k: v for k, v in scatter[c].items() if k != 'per_row'}
                        for c in CYCLES},
            'perfect_model_mean_abs': scatter['both'], 'noise': scatter['per_row'],
@@ -411,6 +438,9 @@ def floor_section(rows, records, table, study=None):
     """Markdown section of the validation page: the floor beside the figures."""
     st = floor_study(rows, records, table) if study is None else study
     labels = [_label(t) for t in TOLERANCES]
+    order = sorted(range(len(TOLERANCES)), key=lambda i: TOLERANCES[i])
+    wide = [st[labels[i]]['twins_spread_mean_abs'] for i in order if TOLERANCES[i] >= 0.05]
+    gm = [st[labels[i]]['twins_group_mean_abs'] for i in order if TOLERANCES[i] >= 0.05]
     ex, near = st[labels[0]], st[labels[1]]
     before, after = st['heldout_linear']
     return '\n'.join([
@@ -441,16 +471,26 @@ def floor_section(rows, records, table, study=None):
         'carried over with the model\'s response to those differences. A vehicle without a '
         'twin contributes 0: the twin floors bound the whole list\'s error from below, the '
         'test-retest figure is the expected error of a perfect model.', '',
-        floor_table(records, st['sets'], labels, st['noise']), '',
+        floor_table(records, st['sets'][:2], labels[:2], st['noise']), '',
         f"The exact twins are {ex['vehicles']} vehicles in {ex['groups']} groups, "
         f"{st['same_vehicle']} of the {ex['vehicles']} one test vehicle in several "
         f"configurations; {sum(st['mode_twins'].values())} groups differ by more than "
         f"{100 * MODE_GAP:g} % on a "
-        f"cycle ({', '.join(f'{m} {n}' for m, n in st['mode_twins'].items())}: the BMW M "
-        'cars, for one, tested in their default and their sport mode, 20-35 % apart). '
+        f"cycle ({', '.join(f'{m} {n}' for m, n in st['mode_twins'].items())}; the BMW M "
+        'cars, for one, are one test vehicle each in two configurations 20-35 % apart, '
+        'presumably its default and its sport mode: the list names no mode). '
         'Their error against their floor, and how much of it is the group\'s mean (the '
         'part a better model of the same inputs could remove):', '',
-        decomposition_table(st['sets'], labels), '',
+        decomposition_table([st['sets'][i] for i in order], [labels[i] for i in order]),
+        '', f"The {sum(st['mode_twins'].values())} other-mode groups make "
+        f"{100 * st['mode_floor']:.2f} points of the exact twins' floor over all vehicles "
+        f"({100 * ex['floor_all']:.2f} %). With a tolerance of 5 % or more the spread about "
+        f"the group mean stays at {100 * min(wide):.1f}-{100 * max(wide):.1f} %, near the "
+        f"test-retest scatter, while the group means carry {100 * min(gm):.1f}-"
+        f"{100 * max(gm):.1f} %: configurations sharing the discrete inputs (engine line, "
+        'gearbox, technology) share their error. Over all vehicles these floors are '
+        + ', '.join(f"{100 * st[labels[i]]['floor_all']:.2f} %" for i in order)
+        + ' (' + ', '.join(f'{100 * TOLERANCES[i]:g}' for i in order) + ' %).', '',
         '**Where the removable part sits** (near-twins: the group mean error; a vehicle '
         'without a near-twin: its error; groups of 10 or more):', '',
         concentration_table(rows, st['sets'][1]), '',

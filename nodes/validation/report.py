@@ -242,8 +242,17 @@ def feature_bound(rows, records, table=()):
     return linear_bound(feature_columns([r for r, _ in pairs], table), [x for _, x in pairs])
 
 
+FEATURE_NAMES = ('displacement', 'specific power', 'power/weight', 'test weight', 'cylinders',
+                 'N/V', 'gears', 'target A', 'target C', 'turbo guess', 'manual', 'DCT', 'CVT',
+                 'light truck', 'car/truck', 'compression ratio', 'boosted', 'Atkinson/Miller',
+                 'cylinder deactivation', 'stop-start')
+
+
 def feature_columns(rs, table=()):
-    """The per-row columns of :func:`feature_bound` (standardised; flags 0/1)."""
+    """The per-row columns of :func:`feature_bound` (standardised; flags 0/1).
+
+    In the order of :data:`FEATURE_NAMES` (the last five only with a spec ``table``).
+    """
     kw_l = _column(rs, 'rated_hp') * epa.HP_W / 1e3 / _column(rs, 'displacement_l')
     cols = [_std(_column(rs, 'displacement_l')), _std(kw_l),
             _std(_column(rs, 'rated_hp') / _column(rs, 'etw_lb'))]
