@@ -173,3 +173,24 @@ def test_heldout_linear_correction_removes_a_linear_error_out_of_sample():
     steps = floor.forward_selection(rows, recs, table, steps=1)
     assert steps[0][0] == 'constant' and steps[0][1] > 0.005
     assert steps[1][0] == 'displacement' and steps[1][1] < 1e-6
+
+
+def test_the_model_is_never_below_the_floor_of_its_own_groups():
+    rows = epa.load_rows()[:240]
+    table = epa.spec_table()
+    from nodes.validation import report
+    recs = report.epa_records(rows, siblings=epa.load_rows())
+    sigs = [floor.signature(r, table) for r in rows]
+    for tol in (0.0, 0.05, 0.2):
+        groups = floor.twin_groups(sigs, tol)
+        assert groups or tol == 0.0
+        out = floor.floor_records(recs, groups)
+        for g in groups:
+            model = sum(abs(recs[i][f'{c}_err']) for i in g for c in floor.CYCLES)
+            assert model >= 2 * sum(out[i]['floor'] for i in g) - 1e-12
+            # every member of a near-twin group is within the tolerance of every other
+            for i in g:
+                for j in g:
+                    assert sigs[i][0] == sigs[j][0]
+                    assert all(abs(a - b) <= tol * max(abs(a), abs(b)) + 1e-12
+                               for a, b in zip(sigs[i][1], sigs[j][1]))

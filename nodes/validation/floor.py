@@ -390,16 +390,22 @@ def floor_study(rows, records, table, repeats=None, geometry=True, siblings=None
     sets = [floor_records(records, groups[tol]) for tol in TOLERANCES]
     mode_twins = collections.Counter()
     mode_share = 0.0
+    mode_members = set()
     for g in groups[0.0]:
         rs = [records[i] for i in g if 'udds_err' in records[i]]
         if rs and any(math.log(max(r[f'{c}_meas'] for r in rs) / min(r[f'{c}_meas'] for r in rs))
                       > MODE_GAP for c in CYCLES):
             mode_twins[rows[g[0]]['make'].upper()] += 1
             mode_share += sum(sets[0][i]['floor'] for i in g)
+            mode_members.update(g)
     out = {'same_vehicle': sum(len(g) for g in groups[0.0]
                                if len({rows[i]['test_vehicle_id'] for i in g}) == 1),
            'mode_twins': dict(sorted(mode_twins.items(), key=lambda kv: (-kv[1], kv[0]))),
            'mode_floor': mode_share / max(1, len(rows)),
+           'mode_vehicles': len(mode_members),
+           'mode_mean_abs': mean_abs([records[i] for i in mode_members], 'err'),
+           'without_mode_mean_abs': mean_abs([r for i, r in enumerate(records)
+                                              if i not in mode_members], 'err'),
            'scatter': {c: {k: v for k, v in scatter[c].items() if k != 'per_row'}
                        for c in CYCLES},
            'perfect_model_mean_abs': scatter['both'], 'noise': scatter['per_row'],
@@ -482,11 +488,13 @@ def floor_section(rows, records, table, study=None):
         'Their error against their floor, and how much of it is the group\'s mean (the '
         'part a better model of the same inputs could remove):', '',
         decomposition_table([st['sets'][i] for i in order], [labels[i] for i in order]),
-        '', f"The {sum(st['mode_twins'].values())} other-mode groups make "
-        f"{100 * st['mode_floor']:.2f} points of the exact twins' floor over all vehicles "
-        f"({100 * ex['floor_all']:.2f} %). With a tolerance of 5 % or more the spread about "
-        f"the group mean stays at {100 * min(wide):.1f}-{100 * max(wide):.1f} %, near the "
-        f"test-retest scatter, while the group means carry {100 * min(gm):.1f}-"
+        '', f"The {sum(st['mode_twins'].values())} groups more than {100 * MODE_GAP:g} % apart "
+        f"make {100 * st['mode_floor']:.2f} points of the exact twins' floor over all "
+        f"vehicles ({100 * ex['floor_all']:.2f} %); their {st['mode_vehicles']} vehicles have "
+        f"{100 * st['mode_mean_abs']:.2f} % mean |error|, the others "
+        f"{100 * st['without_mode_mean_abs']:.2f} %. With a tolerance of 5 % or more the "
+        f"spread about the group mean stays at {100 * min(wide):.1f}-{100 * max(wide):.1f} "
+        f"%, near the test-retest scatter, while the group means carry {100 * min(gm):.1f}-"
         f"{100 * max(gm):.1f} %: configurations sharing the discrete inputs (engine line, "
         'gearbox, technology) share their error. Over all vehicles these floors are '
         + ', '.join(f"{100 * st[labels[i]]['floor_all']:.2f} %" for i in order)
