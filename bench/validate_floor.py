@@ -9,7 +9,8 @@ subset row for row, else nothing is written.
 
 ``--forward`` prints instead the columns that gain most held out, one at a time
 (:func:`nodes.validation.floor.forward_selection`, the held-out linear correction of the
-floor section with one column more per step).
+floor section with one column more per step), and the same correction with the drive code's
+flags (rear, all-wheel; :func:`nodes.validation.floor.drive_columns`).
 
 Usage::
 
@@ -38,8 +39,14 @@ def main(argv=None):
     if args.forward:
         from nodes.validation import epa, report
         rows, table = epa.load_rows(), epa.spec_table()
-        for name, score in floor.forward_selection(rows, report.epa_records(rows), table):
+        records = report.epa_records(rows)
+        for name, score in floor.forward_selection(rows, records, table):
             print(f'{name}: held-out mean |error| {100 * score:.2f} %')
+        for label, cols in (('the constant and the drive flags', []), ('all columns', None),
+                            ('all columns and the drive flags', None)):
+            extra = floor.drive_columns if 'drive' in label else None
+            score = floor.heldout_linear_correction(rows, records, table, cols, extra)[1]
+            print(f'{label}: held-out mean |error| {100 * score:.2f} %')
         return 0
     if not args.source:
         ap.error('the raw list is needed (or --forward)')

@@ -286,20 +286,22 @@ def decomposition_table(sets, labels):
     return '\n'.join(lines)
 
 
-def heldout_linear_correction(rows, records, table, columns=None):
+def heldout_linear_correction(rows, records, table, columns=None, extra=None):
     """Held-out mean |error| after a linear correction fitted on the training rows only.
 
     The columns of :func:`nodes.validation.report.feature_columns` (list and spec table;
     ``columns``: their indices, default all) and a constant, per cycle, fitted by least
     absolute deviations (iteratively reweighted least squares, 50 steps) on the training
     records, scored on the held-out ones: what a spec-sheet correction of this form at most
-    gains out of sample. Returns (before, after).
+    gains out of sample. ``extra``: a function of the rows giving more columns (arrays).
+    Returns (before, after).
     """
     from nodes.validation.report import feature_columns
     pairs = [(r, x) for r, x in zip(rows, records) if 'udds_err' in x]
     rs, recs = [r for r, _ in pairs], [x for _, x in pairs]
     cols = feature_columns(rs, table)
     cols = cols if columns is None else [cols[i] for i in columns]
+    cols = cols + (list(extra(rs)) if extra else [])
     x = np.column_stack([np.ones(len(rs))] + cols)
     train = np.array([r['split'] == 'training' for r in recs])
     before, after = [], []
@@ -312,6 +314,12 @@ def heldout_linear_correction(rows, records, table, columns=None):
         before.append(np.abs(y[~train]))
         after.append(np.abs(y[~train] - x[~train] @ b))
     return float(np.concatenate(before).mean()), float(np.concatenate(after).mean())
+
+
+def drive_columns(rows):
+    """Flags of rear-wheel and all-wheel drive (the list's drive code; not a model input)."""
+    return [np.array([(r.get('drive') or '').strip() in codes for r in rows]) * 1.0
+            for codes in (('R',), ('A', '4', 'P'))]
 
 
 def forward_selection(rows, records, table, steps=6):
