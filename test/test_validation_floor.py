@@ -194,3 +194,30 @@ def test_the_model_is_never_below_the_floor_of_its_own_groups():
                     assert sigs[i][0] == sigs[j][0]
                     assert all(abs(a - b) <= tol * max(abs(a), abs(b)) + 1e-12
                                for a, b in zip(sigs[i][1], sigs[j][1]))
+
+
+def test_dyno_cycle_runs_split_by_hand_and_the_shipped_repeats():
+    from nodes.validation import dyno
+    one = np.concatenate(([0.0] * 3, np.linspace(0, 20, 50), [20.0] * 50,
+                          np.linspace(20, 0, 50), [0.0] * 3))
+    v = np.concatenate((one, [0.0] * 20, one))           # a cycle, a stop, the cycle again
+    t = np.arange(len(v), dtype=float)
+    parts = dyno.cycle_parts('61811013', t, v)
+    assert [label for label, _ in parts] == ['HWFET, first', 'HWFET, second']
+    first, second = (m for _, m in parts)
+    assert not (first & second).any() and (first | second).all()
+    d = 0.5 * (v[1:] + v[:-1])
+    assert np.sum(d[first]) == pytest.approx(np.sum(d[second]))
+    with pytest.raises(ValueError):
+        dyno.cycle_parts('61811013', t[:len(one)], one)   # one run only: no middle stop
+    spec = dyno.compare(overrides=dyno.SPEC_SHEET)
+    runs = dyno.repeat_parts(spec)
+    whole = next(r for r in spec if r['test'] == '61811012')
+    alone = next(p for p in runs if p['test'] == '61811012')
+    assert alone['error'] == pytest.approx(whole['error'])  # one run, no cold start: the test
+    assert all(11.5 < p['km'] < 17.0 for p in runs)
+    spread = dyno.repeat_spread(runs)
+    assert set(spread) == {'hot UDDS', 'HWFET', 'US06'}
+    # the measured test-retest (data, not model): the hot UDDS alone 2.4 % below the FTP's
+    assert spread['hot UDDS'][0] == pytest.approx(-0.0242, abs=5e-4)
+    assert spread['HWFET'][0] == pytest.approx(-0.0181, abs=5e-4)

@@ -214,6 +214,95 @@ def compare(traces=None, row=None, overrides=None):
     return results
 
 
+# tests that hold one cycle twice (split at their middle standstill) and the hot UDDS run
+# twice: after the FTP's soak in 61811011 and alone in 61811012
+TWICE = {'61811013': 'HWFET', '61811014': 'US06'}
+HOT_UDDS_TESTS = ('61811011', '61811012')
+
+
+def cycle_parts(test, t_s, speed_mps):
+    """[(label, boolean mask over the n − 1 intervals)] of the cycle runs of one test.
+
+    61811011: the cold UDDS with the soak, then the hot UDDS after it
+    (:func:`soak_intervals`); a test of :data:`TWICE`: the two runs, split at the middle
+    of the longest standstill between 40 and 60 % of the distance; any other: the whole
+    test.
+    """
+    t = np.asarray(t_s, dtype=float)
+    v = np.asarray(speed_mps, dtype=float)
+    n = len(t) - 1
+    soak = soak_intervals(t, v)
+    if soak.any():
+        cut = np.flatnonzero(soak)[-1] + 1
+        return [('cold UDDS + soak', np.arange(n) < cut), ('hot UDDS', np.arange(n) >= cut)]
+    if test not in TWICE:
+        return [(TESTS.get(test, test), np.ones(n, dtype=bool))]
+    d = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))))
+    still = (v[1:] <= 0) & (v[:-1] <= 0)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], still.astype(np.int8), [0]))))
+    runs = [(b - a, (a + b) // 2) for a, b in zip(edges[0::2], edges[1::2])
+            if 0.4 * d[-1] <= d[a] <= 0.6 * d[-1]]
+    if not runs:
+        raise ValueError(f'{test}: no standstill between the two {TWICE[test]} runs')
+    cut = max(runs)[1]
+    return [(f'{TWICE[test]}, first', np.arange(n) < cut),
+            (f'{TWICE[test]}, second', np.arange(n) >= cut)]
+
+
+def repeat_parts(results, traces=None):
+    """Measured fuel per distance and the model's error of every cycle run of the tests.
+
+    ``results``: :func:`compare`; per run (:func:`cycle_parts`): test, label, km, measured
+    and model L/100 km (the meter as read; the cold-start fuel, added to the test's total
+    once, is in no run) and the error. The cycles run twice give the dynamometer's
+    test-retest scatter beside the model's error.
+    """
+    traces = traces or load_traces()
+    out = []
+    for r in results:
+        t, v_mph, fuel = traces[r['test']]
+        v = np.maximum(v_mph, 0.0) * MPH_MPS
+        _, model, _ = r['series']
+        raw = 0.5 * (fuel[1:] + fuel[:-1])
+        dt = np.diff(t)
+        vi = 0.5 * (v[1:] + v[:-1])
+        for label, m in cycle_parts(r['test'], t, v):
+            km = float(np.sum((vi * dt)[m])) / 1e3
+            meas = float(np.sum((raw * dt)[m])) / 1e3
+            pred = float(np.sum((model * dt)[m])) / 1e3
+            out.append({'test': r['test'], 'label': label, 'km': km,
+                        'measured_l_per_100km': 100.0 * meas / km,
+                        'model_l_per_100km': 100.0 * pred / km, 'error': pred / meas - 1.0})
+    return out
+
+
+def repeat_table(parts):
+    """Markdown table of :func:`repeat_parts`, with the spread of each cycle run twice."""
+    lines = ['| test | run | km | measured | model | error |', '|---|---|---|---|---|---|']
+    for p in parts:
+        lines.append(f"| {p['test']} | {p['label']} | {p['km']:.2f} | "
+                     f"{p['measured_l_per_100km']:.3f} L/100 km | "
+                     f"{p['model_l_per_100km']:.3f} L/100 km | {100 * p['error']:+.1f} % |")
+    return '\n'.join(lines)
+
+
+def repeat_spread(parts):
+    """{cycle: (measured b / a − 1, error a, error b)} of the cycles run twice.
+
+    The hot UDDS: after the FTP's soak (61811011) as a, alone (61811012) as b; HWFET and
+    US06: the first and the second run of their tests.
+    """
+    def find(test, label):
+        return next((p for p in parts if p['test'] == test and p['label'] == label), None)
+    pairs = {'hot UDDS': (find(HOT_UDDS_TESTS[0], 'hot UDDS'),
+                          find(HOT_UDDS_TESTS[1], TESTS[HOT_UDDS_TESTS[1]]))}
+    for test, cyc in TWICE.items():
+        pairs[cyc] = (find(test, f'{cyc}, first'), find(test, f'{cyc}, second'))
+    return {cyc: (b['measured_l_per_100km'] / a['measured_l_per_100km'] - 1.0,
+                  a['error'], b['error'])
+            for cyc, (a, b) in pairs.items() if a and b}
+
+
 def report(results):
     """Markdown table of :func:`compare` results."""
     lines = ['| test | cycle | km | fuel measured | fuel model | error | r (1 s) | r (10 s) | '

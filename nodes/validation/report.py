@@ -443,6 +443,21 @@ def _hot_udds_split(spec):
             'some (it enters cut-off later), and the running seconds carry the excess.')
 
 
+def dyno_repeat_note(spec):
+    """One paragraph: the cycles the dynamometer ran twice, the test-retest of the target."""
+    sp = dyno.repeat_spread(dyno.repeat_parts(spec))
+    hot = sp.get('hot UDDS')
+    text = '; '.join(f'{cyc} {100 * abs(d):.1f} % (model {100 * a:+.1f} / {100 * b:+.1f} %)'
+                     for cyc, (d, a, b) in sp.items())
+    mean = f' (their mean {50 * (hot[1] + hot[2]):+.1f} %)' if hot else ''
+    return ('**The cycles run twice** (`dyno.repeat_parts`: each test split into its cycle '
+            'runs, the hot UDDS once after the FTP\'s soak in 61811011 and once alone in '
+            '61811012; the cold-start fuel is in no run). The same car\'s measured fuel per '
+            f'distance differs between the two runs of a cycle by: {text}. The 5 % target on '
+            f'the hot UDDS is thus met on one of its two runs and missed on the other{mean}: '
+            'the runs differ by about half the target.')
+
+
 def dyno_band_table(spec):
     """Where the spec-sheet car's fuel differs: hot UDDS, the FTP's hot UDDS, HWFET by band.
 
@@ -894,6 +909,8 @@ def page(plot_name=''):
               '(`engine.atkinson: true`, (W5)):', '',
               dyno.report(spec), '',
               spec_notes(dy, spec, cr_only), '',
+              dyno_repeat_note(spec), '',
+              dyno.repeat_table(dyno.repeat_parts(spec)), '',
               'Where the spec-sheet car\'s fuel differs, by operating band '
               '(`dyno.band_decomposition`: % of each test\'s measured fuel, the meter without '
               'its spikes, no cold-start fuel; traction bands by speed and acceleration: '
