@@ -233,6 +233,9 @@ def mean_abs(records, key):
 TOLERANCES = (0.0, 0.05, 0.02, 0.10, 0.20)
 
 
+DISTINCT_LABEL = f'near-twins ({100 * TOLERANCES[1]:g} %), different test vehicles only'
+
+
 def _label(tol):
     return 'exact twins' if tol == 0 else f'near-twins ({100 * tol:g} %)'
 
@@ -396,6 +399,10 @@ def floor_study(rows, records, table, repeats=None, geometry=True, siblings=None
     sigs = [signature(r, table, geometry, siblings) for r in rows]
     groups = {tol: twin_groups(sigs, tol) for tol in TOLERANCES}
     sets = [floor_records(records, groups[tol]) for tol in TOLERANCES]
+    # near-twins that are different test vehicles (no configuration of one vehicle): the
+    # spread of production vehicles and laboratories, not of one car's modes
+    distinct = floor_records(records, [g for g in groups[TOLERANCES[1]] if len(
+        {rows[i]['test_vehicle_id'] for i in g}) == len(g)])
     mode_twins = collections.Counter()
     mode_share = 0.0
     mode_members = set()
@@ -418,14 +425,16 @@ def floor_study(rows, records, table, repeats=None, geometry=True, siblings=None
                        for c in CYCLES},
            'perfect_model_mean_abs': scatter['both'], 'noise': scatter['per_row'],
            'twin_check': check_twins(rows, groups[0.0], table, geometry, siblings),
-           'sets': sets, 'mean_abs': mean_abs([r for r in records if 'udds_err' in r], 'err'),
+           'sets': sets, 'distinct_set': distinct,
+           'mean_abs': mean_abs([r for r in records if 'udds_err' in r], 'err'),
            'heldout_linear': heldout_linear_correction(rows, records, table)}
-    for tol, s in zip(TOLERANCES, sets):
+    for label, s in [(_label(t), x) for t, x in zip(TOLERANCES, sets)] + [
+            (DISTINCT_LABEL, distinct)]:
         ok = [r for r in s if 'udds_err' in r]
         held = [r for r in ok if r['split'] == 'held-out']
         tw = [r for r in ok if r['twin_group'] >= 0]
-        out[_label(tol)] = {
-            'groups': len(groups[tol]), 'vehicles': len(tw),
+        out[label] = {
+            'groups': len({r['twin_group'] for r in tw}), 'vehicles': len(tw),
             'floor_all': float(np.mean([r['floor'] for r in ok])),
             'floor_held_out': float(np.mean([r['floor'] for r in held])) if held else math.nan,
             'twins_mean_abs': mean_abs(tw, 'err'),
@@ -495,7 +504,8 @@ def floor_section(rows, records, table, study=None):
         'presumably its default and its sport mode: the list names no mode). '
         'Their error against their floor, and how much of it is the group\'s mean (the '
         'part a better model of the same inputs could remove):', '',
-        decomposition_table([st['sets'][i] for i in order], [labels[i] for i in order]),
+        decomposition_table([st['sets'][i] for i in order] + [st['distinct_set']],
+                            [labels[i] for i in order] + [DISTINCT_LABEL]),
         '', f"The {sum(st['mode_twins'].values())} groups more than {100 * MODE_GAP:g} % apart "
         f"make {100 * st['mode_floor']:.2f} points of the exact twins' floor over all "
         f"vehicles ({100 * ex['floor_all']:.2f} %); their {st['mode_vehicles']} vehicles have "
@@ -517,10 +527,12 @@ def floor_section(rows, records, table, study=None):
         'measurements do not exclude < 4 %. Near-twins differ from each other by little '
         f"more than the test-retest scatter ({100 * near['twins_spread_mean_abs']:.2f} % "
         f"about their group's mean) while the model misses their group by "
-        f"{100 * near['twins_group_mean_abs']:.2f} %: most of the error is the model's, not "
-        'the list\'s. Whether spec-sheet inputs can remove it is another question: the best '
-        'linear correction on every list and spec-table column, fitted on the training rows '
-        '(least absolute deviations), lowers the held-out error only from '
+        f"{100 * near['twins_group_mean_abs']:.2f} %; different test vehicles of "
+        'near-identical inputs (production spread and laboratory included) differ by '
+        f"{100 * st[DISTINCT_LABEL]['twins_spread_mean_abs']:.2f} %: most of the error is the "
+        'model\'s, not the list\'s. Whether spec-sheet inputs can remove it is another '
+        'question: the best linear correction on every list and spec-table column, fitted '
+        'on the training rows (least absolute deviations), lowers the held-out error only from '
         f'{100 * before:.2f} to {100 * after:.2f} %; what separates the groups (engine '
         'calibration, friction, the mode mix of multi-mode cars) is not in these columns, '
         'and the engine-family calibration from measured tests of siblings (above) is what '
