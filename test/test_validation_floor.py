@@ -221,3 +221,31 @@ def test_dyno_cycle_runs_split_by_hand_and_the_shipped_repeats():
     # the measured test-retest (data, not model): the hot UDDS alone 2.4 % below the FTP's
     assert spread['hot UDDS'][0] == pytest.approx(-0.0242, abs=5e-4)
     assert spread['HWFET'][0] == pytest.approx(-0.0181, abs=5e-4)
+
+
+def test_floor_of_a_hand_made_list_end_to_end(tmp_path, capsys):
+    """Two spec twins (different test vehicles, identical columns) and a repeated vehicle."""
+    raw = [_test('Sedan', 'A1', 'FTP', 30, ('28', '30', '33')),
+           _test('Sedan', 'A1', 'HWY', 45),
+           _test('Sedan', 'B1', 'FTP', 29, ('28', '27', '31')),      # its twin, other results
+           _test('Sedan', 'B1', 'HWY', 42),
+           _test('Wagon', 'C1', 'FTP', 25, ('24', '25', '28'), etw='4250'),
+           _test('Wagon', 'C1', 'FTP', 25, ('24', '25.5', '28.4'), etw='4250'),   # a repeat
+           _test('Wagon', 'C1', 'HWY', 36, etw='4250')]
+    path = _write(tmp_path / 'RAW.csv', raw)
+    assert main(['validate', 'epa', '--list', str(path), '--floor', '--json']) == 0
+    s = json.loads(capsys.readouterr().out)['floor']
+    a, b = floor.hot_udds_mpg(30.0, 33.0), floor.hot_udds_mpg(27.0, 31.0)
+    pair = (a - b) / a + (45.0 - 42.0) / 45.0          # city and highway, one prediction each
+    ex = s['exact twins']
+    assert (ex['groups'], ex['vehicles']) == (1, 2)
+    # shared by the two twins, over two cycles, mean over the three vehicles
+    assert ex['floor_all'] == pytest.approx(pair / 4.0 * 2.0 / 3.0)
+    assert ex['twins_floor'] == pytest.approx(pair / 4.0)
+    assert s['twin_check'] == 0.0
+    # the repeat: one pair of distinct FTP tests, its hot UDDS values as the filter's bags
+    c1, c2 = floor.hot_udds_mpg(25.0, 28.0), floor.hot_udds_mpg(25.5, 28.4)
+    sc = s['scatter']['udds']
+    assert (sc['pairs'], sc['mode_pairs'], sc['repeated']) == (1, 0, 1)
+    assert sc['mean_abs_d'] == pytest.approx(math.log(c2 / c1))
+    assert s['scatter']['hwfet']['pairs'] == 0
