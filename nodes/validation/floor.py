@@ -305,8 +305,10 @@ def heldout_linear_correction(rows, records, table, columns=None, extra=None):
     cols = feature_columns(rs, table)
     cols = cols if columns is None else [cols[i] for i in columns]
     cols = cols + (list(extra(rs)) if extra else [])
+    train = np.array([r['split'] == 'training' for r in recs], dtype=bool)
+    if not train.any() or train.all():
+        return math.nan, math.nan          # nothing to fit on or nothing held out
     x = np.column_stack([np.ones(len(rs))] + cols)
-    train = np.array([r['split'] == 'training' for r in recs])
     before, after = [], []
     for cyc in CYCLES:
         y = np.array([r[f'{cyc}_err'] for r in recs])
@@ -457,6 +459,39 @@ def scatter_table(study):
     return '\n'.join(lines)
 
 
+TARGET = 0.04       # the issue's target: mean |error| below 4 % over both cycles
+
+
+def verdict(st):
+    """The conclusion of the floor section, from the figures of :func:`floor_study`."""
+    near = st[_label(TOLERANCES[1])]
+    dist = st[DISTINCT_LABEL]
+    before, after = st['heldout_linear']
+    floor_max = max(st['perfect_model_mean_abs'], near['floor_all'])
+    out = [f'the measurements {"do not exclude" if floor_max < TARGET else "exclude"} '
+           f'< {100 * TARGET:g} %.']
+    if near['vehicles']:
+        gm, sp = near['twins_group_mean_abs'], near['twins_spread_mean_abs']
+        noise = st['perfect_model_mean_abs']
+        out.append(f'Near-twins differ by {100 * sp:.2f} % about their group\'s mean (a '
+                   f"perfect model's mean |error|: {100 * noise:.2f} %) while "
+                   f'the model misses their group by {100 * gm:.2f} %'
+                   + (f"; near-twins that are different test vehicles (production spread and "
+                      f"laboratory included) differ by {100 * dist['twins_spread_mean_abs']:.2f}"
+                      ' %' if dist['vehicles'] else '')
+                   + (': most of the error is the model\'s, not the list\'s.' if gm > sp
+                      else ': most of their error is the list\'s scatter.'))
+    if after == after:
+        out.append('Whether spec-sheet inputs can remove it is another question: the best '
+                   'linear correction on every list and spec-table column, fitted on the '
+                   'training rows (least absolute deviations), changes the held-out error '
+                   f'from {100 * before:.2f} to {100 * after:.2f} %; what separates the '
+                   'groups (engine calibration, friction, the mode mix of multi-mode cars) is '
+                   'not in these columns. The engine-family calibration from measured tests of '
+                   'siblings (`--family-calibration`) is the method that uses them.')
+    return ' '.join(out)
+
+
 def floor_section(rows, records, table, study=None):
     """Markdown section of the validation page: the floor beside the figures."""
     st = floor_study(rows, records, table) if study is None else study
@@ -502,7 +537,7 @@ def floor_section(rows, records, table, study=None):
         f"cycle ({', '.join(f'{m} {n}' for m, n in st['mode_twins'].items())}; the BMW M "
         'cars, for one, are one test vehicle each in two configurations 20-35 % apart, '
         'presumably its default and its sport mode: the list names no mode). '
-        'Their error against their floor, and how much of it is the group\'s mean (the '
+        'Their error against their floor, and how much of it is the group\'s mean (a '
         'part a better model of the same inputs could remove):', '',
         decomposition_table([st['sets'][i] for i in order] + [st['distinct_set']],
                             [labels[i] for i in order] + [DISTINCT_LABEL]),
@@ -523,17 +558,5 @@ def floor_section(rows, records, table, study=None):
         f"**So.** Against the mean |error| of {100 * st['mean_abs']:.2f} %, the list "
         f"measures a floor of {100 * st['perfect_model_mean_abs']:.2f} % (test-retest, a "
         f"perfect model) and {100 * ex['floor_all']:.2f} % (exact twins; "
-        f"{100 * near['floor_all']:.2f} % with near-twins) over all vehicles: the "
-        'measurements do not exclude < 4 %. Near-twins differ from each other by little '
-        f"more than the test-retest scatter ({100 * near['twins_spread_mean_abs']:.2f} % "
-        f"about their group's mean) while the model misses their group by "
-        f"{100 * near['twins_group_mean_abs']:.2f} %; different test vehicles of "
-        'near-identical inputs (production spread and laboratory included) differ by '
-        f"{100 * st[DISTINCT_LABEL]['twins_spread_mean_abs']:.2f} %: most of the error is the "
-        'model\'s, not the list\'s. Whether spec-sheet inputs can remove it is another '
-        'question: the best linear correction on every list and spec-table column, fitted '
-        'on the training rows (least absolute deviations), lowers the held-out error only from '
-        f'{100 * before:.2f} to {100 * after:.2f} %; what separates the groups (engine '
-        'calibration, friction, the mode mix of multi-mode cars) is not in these columns, '
-        'and the engine-family calibration from measured tests of siblings (above) is what '
-        'goes below 4 %.'])
+        f"{100 * near['floor_all']:.2f} % with near-twins) over all vehicles: "
+        + verdict(st)])
