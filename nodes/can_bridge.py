@@ -108,6 +108,9 @@ class CanBridgeNode(Node):
         for param in PARAMETERS:
             self.declare_parameter(param.name, param.default, ros_params.descriptor(param))
         p = self.params = {name: self.get_parameter(name).value for name in SCHEMA}
+        if p['log_file']:                   # a mistyped log: exit code 2, not an idle node
+            from nodes.can.logs import check_log
+            check_log(p['log_file'])
         database, bound = load_mapping(p['dbc_file'], p['map_file'],
                                        warn=self.get_logger().warning)
         source_address = p['source_address'] if p['source_address'] >= 0 else None

@@ -343,7 +343,7 @@ def test_ctrl_c_during_start_up_exits_cleanly(tmp_path):
         '    return real(*args, **kwargs)\n'
         'bridge.load_mapping = interrupted\n'
         'sys.exit(bridge.main(["can_bridge", "--ros-args", "-p", "map_file:=ev_example_map",'
-        ' "-p", "log_file:=drive.blf"]))\n')
+        f' "-p", "log_file:={REPO / "config" / "examples" / "drive.blf"}"]))\n')
     env = dict(os.environ, PYTHONPATH=str(REPO), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, text=True,
                           capture_output=True, timeout=120)

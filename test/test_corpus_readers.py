@@ -131,8 +131,15 @@ def _cached_corpus():
         sys.path.pop(0)
     cache = reader_corpus.default_cache()
     have = all(reader_corpus.find_sdist(cache, p, v[0]) is not None
-               for p, v in reader_corpus.PACKAGES.items() if v[2] in ('can', 'dbc', 'gpx'))
+               for p, v in reader_corpus.PACKAGES.items()
+               if set(v[2]) & {'can', 'dbc', 'gpx'})     # v[2]: a tuple of parts
     return reader_corpus, cache, have
+
+
+def test_an_empty_cache_skips_the_corpus_benchmark(tmp_path, monkeypatch):
+    """A fresh machine (nothing cached) skips it: ``have`` was ``all([])``, always true."""
+    monkeypatch.setenv('VEHICLE_ENERGY_CACHE', str(tmp_path))
+    assert _cached_corpus()[2] is False
 
 
 def test_corpus_benchmark_on_the_cached_files(capsys):

@@ -152,6 +152,8 @@ def evaluate_log(log, config, overrides=(), signal_map=None, dbc=None, channel=N
     if source_address is None:
         source_address = bound.map.source_address
     decoded = decode_log(log, database, bound, source_address, channel, reader=reader)
+    from nodes.can.logreport import require_frames
+    require_frames(decoded.log)
     max_age = max_age_s if max_age_s is not None else bound.map.max_age_s
     result, runs = evaluate_topics(decoded.topics, cfg, max_age)
     result.update(log=str(log), config=str(config), can=decoded.counts.as_dict(),

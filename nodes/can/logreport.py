@@ -77,6 +77,22 @@ class LogReport:
         return f'{self.path}: warning: ' + '; '.join(parts) if parts else ''
 
 
+def require_frames(report):
+    """Raise :class:`LogDamaged` when the log read by ``report`` held no CAN frame at all.
+
+    An empty file, or a file of another kind given as a log (a CSV of other columns, a text
+    whose every line is a bad line), would otherwise decode to nothing with exit code 0.
+    """
+    if report is None or report.frames:
+        return
+    if not report.bad_lines:
+        raise LogDamaged(f'{report.path}: no CAN frame in the file (empty log)')
+    first = report.bad[0] if report.bad else {'line': '?', 'error': ''}
+    raise LogDamaged(f'{report.path}: no CAN frame read ({report.bad_lines} bad line(s), '
+                     f'the first: line {first["line"]}: {first["error"]}): not a '
+                     f'{report.format or "CAN"} log of frames?')
+
+
 def warn_stderr(report):
     """Print the report's bad-line / damage warning as one line on stderr, if there is one."""
     line = report.summary_line() if report is not None else ''

@@ -56,8 +56,21 @@ def _reader_class(suffix):
 
 def _check_file(path):
     path = Path(path)
+    if path.is_dir():
+        raise FileNotFoundError(f'CAN log {path} is a directory, not a log file')
     if not path.is_file():
         raise FileNotFoundError(f'CAN log not found: {path}')
+    return path
+
+
+def check_log(path):
+    """``path`` if it is a file of a known log format, else FileNotFoundError / ValueError.
+
+    What a node checks at start-up, so that a mistyped ``log_file`` is an exit code 2, not
+    a node that runs with nothing to publish.
+    """
+    path = _check_file(path)
+    log_format(path)
     return path
 
 

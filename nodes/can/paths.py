@@ -22,4 +22,7 @@ def bundled(name, suffix):
         candidate = None
     if candidate is not None and candidate.is_file():
         return candidate
+    if path.is_dir():
+        raise FileNotFoundError(f'{name}: is a directory (give a {suffix} file or the name of a '
+                                'bundled config/can/ file)')
     raise FileNotFoundError(f'{name}: no such file (and no bundled config/can/{path.name})')

@@ -15,7 +15,7 @@ import sys
 from nodes.cli.args import add_commands
 from nodes.common.report import dumps
 from nodes.can.dbc import load_notes
-from nodes.can.logreport import warn_stderr
+from nodes.can.logreport import require_frames, warn_stderr
 
 
 def _cache_summary(database):
@@ -95,6 +95,7 @@ def run_decode(args):
     database, bound = load_inputs(args)
     result = decode_log(args.log, database, bound, _source_address(args, bound), args.channel,
                         reader=args.reader)
+    require_frames(result.log)
     warn_stderr(result.log)
     summary = result.summary()
     summary.update(log=str(args.log), dbc=str(args.dbc or bound.map.dbc),

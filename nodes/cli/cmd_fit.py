@@ -102,8 +102,13 @@ def read_table(path):
     """Columns of a CSV (comma, semicolon or tab separated) as dict header -> float array."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f'{path}: no such file')
-    text = path.read_text(encoding='utf-8-sig')
+        raise FileNotFoundError(f'{path}: ' + ('is a directory, not a CSV file' if path.is_dir()
+                                               else 'no such file'))
+    try:
+        text = path.read_text(encoding='utf-8-sig')
+    except UnicodeDecodeError as exc:
+        raise CliError(f'{path}: not a text CSV file ({exc.reason} at byte {exc.start})') \
+            from None
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith('#')]
     if len(lines) < 2:
         raise CliError(f'{path}: needs a header row and data rows')

@@ -93,6 +93,12 @@ def run(args):
     if args.state_file:
         flat['node.state_file'] = args.state_file
     bridge_params = can_params(args)
+    if bridge_params.get('log_file'):     # before any node starts: one line, exit code 2
+        from nodes.can.logs import check_log
+        try:
+            check_log(bridge_params['log_file'])
+        except (ValueError, FileNotFoundError) as exc:
+            raise StackError(f'--can-log: {exc}') from None
     argv = ['vehicle-energy-stack'] + (['--ros-args', *args.ros_args] if args.ros_args else [])
     try:
         rclpy.init(args=argv)

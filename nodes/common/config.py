@@ -126,6 +126,9 @@ def config_path(name_or_path):
     bundled = share_dir() / 'config' / (p.name if p.suffix else p.name + '.yaml')
     if bundled.is_file():
         return bundled
+    if p.is_dir():
+        raise FileNotFoundError(f'config {name_or_path!r} is a directory: give a YAML file or '
+                                f'the name of a bundled config in {bundled.parent}')
     raise FileNotFoundError(f'config {name_or_path!r} not found (no such file, and no bundled '
                             f'config of that name in {bundled.parent})')
 

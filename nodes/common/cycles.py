@@ -35,6 +35,9 @@ def _resolve(name_or_path):
     if key in BUNDLED:
         return key, share_dir() / 'config' / 'cycles' / BUNDLED[key]
     path = Path(name_or_path)
+    if path.is_dir():
+        raise FileNotFoundError(f'cycle {name_or_path!r} is a directory: give a bundled cycle '
+                                f'({", ".join(BUNDLED)}) or a CSV file')
     if not path.is_file():
         raise FileNotFoundError(f'cycle {name_or_path!r}: not a bundled cycle '
                                 f'({", ".join(BUNDLED)}) and no such file')
@@ -50,6 +53,14 @@ def iter_cycle(name_or_path, rows=CHUNK_ROWS):
     naming the row and the number of such rows in the chunk).
     """
     name, path = _resolve(name_or_path)
+    try:
+        yield from _iter_csv(name, path, rows)
+    except UnicodeDecodeError as exc:      # a binary file (a FIT ride, a BLF log) as a cycle
+        raise ValueError(f'{path}: not a text CSV file ({exc.reason} at byte {exc.start})') \
+            from None
+
+
+def _iter_csv(name, path, rows):
     with open(path, newline='', encoding='utf-8-sig') as fh:
         header = [h.strip() for h in next(csv.reader([fh.readline()]), [])]
         if not header or header == ['']:

@@ -653,6 +653,9 @@ def read_route(path):
 def read_ride(path):
     """Read a FIT, TCX, GPX or CSV ride by its file suffix."""
     p = Path(path)
+    if p.is_dir():
+        raise FileNotFoundError(f'ride file {path} is a directory (FIT, TCX, GPX or CSV file '
+                                'expected)')
     if not p.is_file():
         raise FileNotFoundError(f'ride file {path} not found')
     suffix = p.suffix.lower()

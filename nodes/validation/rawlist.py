@@ -293,7 +293,7 @@ def read(path, required=None):
     """
     path = Path(path)
     if not path.is_file():
-        raise ListError(f'{path}: no such file')
+        raise ListError(f'{path}: ' + ('is a directory' if path.is_dir() else 'no such file'))
     required = [c for c in COLUMNS if c not in OPTIONAL] if required is None else required
     table = iter(_xlsx_rows(path) if path.suffix.lower() == '.xlsx' else _csv_rows(path))
     try:

@@ -1,0 +1,172 @@
+"""A newcomer's wrong inputs: one line naming the file and what is wrong, exit code 2.
+
+Each case was met on a fresh clone: a directory, a binary file or a file of another kind
+given where a file of one kind is expected; a CAN log that holds no frame; a mistyped
+``--can-log``; the ride validation without a reachable package registry.
+"""
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from nodes.cli.main import main
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RIDE_FIT = os.path.join(REPO, 'config', 'examples', 'ride.fit')
+
+
+def one_error(capsys, argv):
+    """Run the CLI in-process: exit code 2 and exactly one stderr line (returned)."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in err, err
+    return lines[0]
+
+
+def test_a_binary_file_as_a_cycle_or_a_fit_table_names_the_file(capsys):
+    line = one_error(capsys, ['simulate', '--config', 'bev_compact', '--cycle', RIDE_FIT])
+    assert f'{RIDE_FIT}: not a text CSV file' in line          # was the bare codec error
+    line = one_error(capsys, ['fit', 'engine', RIDE_FIT])
+    assert f'{RIDE_FIT}: not a text CSV file' in line
+
+
+def test_a_directory_where_a_file_is_expected_says_so(tmp_path, capsys, monkeypatch):
+    d = tmp_path / 'trip'
+    d.mkdir()
+    monkeypatch.chdir(tmp_path)
+    cases = {
+        ('simulate', '--config', 'trip', '--cycle', 'udds'): "config 'trip' is a directory",
+        ('simulate', '--config', 'bev_compact', '--cycle', 'trip'): "cycle 'trip' is a directory",
+        ('can', 'decode', 'trip', '--dbc', 'ev_example'): 'CAN log trip is a directory',
+        ('can', 'stats', 'trip'): 'CAN log trip is a directory',
+        ('can', 'stats', os.path.join(REPO, 'config', 'examples', 'drive.asc'), '--dbc',
+         'trip'): 'trip: is a directory',
+        ('ride', 'trip', '--config', 'bicycle'): 'ride file trip is a directory',
+        ('fit', 'engine', 'trip'): 'trip: is a directory, not a CSV file',
+        ('validate', 'epa', '--list', 'trip'): 'trip: is a directory',
+    }
+    for argv, text in cases.items():
+        line = one_error(capsys, list(argv))
+        assert text in line and 'not found' not in line and 'no such file' not in line, line
+
+
+def test_can_decode_and_evaluate_of_a_log_without_any_frame_exit_2(tmp_path, capsys):
+    empty = tmp_path / 'empty.asc'
+    empty.write_text('')
+    other = tmp_path / 'speeds.csv'                # a CSV, but not python-can's CAN CSV
+    other.write_text('time,speed\n0,1\n1,2\n')
+    out = tmp_path / 'signals.parquet'
+    line = one_error(capsys, ['can', 'decode', str(empty), '--dbc', 'ev_example',
+                              '--out', str(out)])
+    assert line.endswith(f'{empty}: no CAN frame in the file (empty log)')
+    assert not out.exists()                        # was exit 0 and an empty Parquet file
+    line = one_error(capsys, ['can', 'decode', str(other), '--dbc', 'ev_example'])
+    assert f'{other}: no CAN frame read (2 bad line(s), the first: line 2:' in line
+    assert 'not a csv log of frames?' in line
+    line = one_error(capsys, ['can', 'evaluate', str(empty), '--map', 'ev_example_map',
+                              '--config', 'bev_compact'])
+    assert 'no CAN frame in the file' in line      # was "map a vehicle speed signal"
+    # statistics of an empty log stay a statistic
+    assert main(['can', 'stats', str(empty), '--json']) == 0
+    assert '"frames": 0' in capsys.readouterr().out
+
+
+def test_stack_refuses_a_mistyped_can_log_before_any_node_starts(tmp_path, capsys):
+    for log, text in ((tmp_path / 'typo.blf', 'CAN log not found'),
+                      (RIDE_FIT, "unknown CAN log format '.fit'")):
+        line = one_error(capsys, ['stack', '--config', 'bev_compact', '--can-map',
+                                  'ev_example_map', '--can-log', str(log), '--duration', '1'])
+        assert line.startswith('vehicle-energy stack: error: --can-log: ') and text in line
+
+
+@pytest.mark.ros
+def test_can_bridge_exits_2_on_a_missing_log_file(tmp_path, ros_context):
+    from nodes.can_bridge import build_node, main as bridge_main
+    with pytest.raises(FileNotFoundError, match='CAN log not found'):
+        build_node(ros_context, {'map_file': 'ev_example_map',
+                                 'log_file': str(tmp_path / 'typo.blf')})
+    assert bridge_main(['can_bridge', '--ros-args', '-p', 'map_file:=ev_example_map', '-p',
+                        f'log_file:={tmp_path / "typo.blf"}']) == 2
+
+
+class _Refused:
+    """``subprocess.run`` of a pip that finds no registry (as pip prints it)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, cmd, **kwargs):
+        self.calls.append(cmd)
+        return subprocess.CompletedProcess(cmd, 1, '', (
+            "WARNING: Retrying (Retry(total=0, connect=None, read=None, redirect=None, "
+            "status=None)) after connection broken by 'NewConnectionError(\"HTTPConnection("
+            "host='127.0.0.1', port=9): Failed to establish a new connection: [Errno 111] "
+            "Connection refused\")': /simple/cycling-dynamics/\n"
+            'ERROR: No matching distribution found for cycling-dynamics==0.0.11\n'))
+
+
+def test_ride_validation_without_a_registry_stops_at_the_first_package(tmp_path, monkeypatch,
+                                                                       capsys):
+    from nodes.rides import validation
+    refused = _Refused()
+    monkeypatch.setattr(validation.subprocess, 'run', refused)
+    monkeypatch.setattr(validation, 'fetch_sdist', lambda *a, **k: pytest.fail('no registry'))
+    monkeypatch.setattr(validation, 'validate_ride', lambda *a, **k: pytest.fail('no ride'))
+    with pytest.raises(validation.DownloadError, match='cycling-dynamics==0.0.11'):
+        validation.run_validation(tmp_path, download=True)
+    # one pip run, not two for each of the 35 rides to download (minutes of pip retries)
+    assert len(refused.calls) == 1 and '--retries' in refused.calls[0]
+    capsys.readouterr()
+    assert validation.main(['--cache', str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith('validate rides: downloading cycling-dynamics==0.0.11')
+    assert err[-1].startswith('python -m nodes.rides.validation: error: could not download '
+                              'cycling-dynamics==0.0.11 with pip: the registry did not '
+                              'answer (127.0.0.1:9): Failed to establish a new connection')
+    assert '--offline' in err[-1] and len(err) == 2
+
+
+def test_ride_validation_offline_still_lists_what_is_missing(tmp_path, monkeypatch, capsys):
+    from nodes.rides import validation
+    monkeypatch.setattr(validation.subprocess, 'run', lambda *a, **k: pytest.fail('offline'))
+    monkeypatch.setattr(validation, 'validate_ride', lambda path, window_s: {'path': path})
+    rows, indoor = validation.run_validation(tmp_path, download=False)
+    found = [name for name, r in rows if isinstance(r, dict)]
+    assert found == ['MTB lap A1 (Wahoo, generic)']            # the shipped ride
+    assert all('not cached' in r for _, r in rows if not isinstance(r, dict))
+    err = capsys.readouterr().err
+    assert f'1 of {len(validation.RIDES)} rides found' in err and '[1/1] MTB lap A1' in err
+
+
+def test_sdist_fetch_uses_pips_index_url(tmp_path, monkeypatch):
+    import hashlib
+    from nodes.rides import validation
+    index = tmp_path / 'index'
+    (index / 'pkg').mkdir(parents=True)
+    sdist = tmp_path / 'pkg-1.0.tar.gz'
+    sdist.write_bytes(b'sdist bytes')
+    (index / 'pkg' / 'index.html').write_text(f'<a href="{sdist.as_uri()}">pkg-1.0.tar.gz</a>')
+    monkeypatch.setitem(validation.SDIST_SHA256, 'pkg',
+                        hashlib.sha256(b'sdist bytes').hexdigest())
+    monkeypatch.setenv('PIP_INDEX_URL', index.as_uri())      # no trailing slash, as pip takes it
+    out = tmp_path / 'sdists'
+    out.mkdir()
+    assert validation.fetch_sdist('pkg', '1.0', out).read_bytes() == b'sdist bytes'
+
+
+def test_ride_validation_with_an_unreachable_index_is_quick_with_real_pip(tmp_path):
+    """The real pip against a closed local port: one line, exit 2, in seconds (was > 5 min)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith('PIP_')}
+    env.update(PIP_INDEX_URL='http://127.0.0.1:9/simple', PIP_CONFIG_FILE=os.devnull,
+               PYTHONPATH=REPO)
+    start = time.monotonic()
+    run = subprocess.run([sys.executable, '-m', 'nodes.cli', 'validate', 'rides', '--cache',
+                          str(tmp_path)], env=env, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 2, run.stderr
+    assert time.monotonic() - start < 120
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith('vehicle-energy validate: error: could not download '), last
+    assert 'Traceback' not in run.stderr and not run.stdout
