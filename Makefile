@@ -1,4 +1,4 @@
-# Two commands on a fresh machine with Python 3.10+ and make:
+# Two commands on a fresh machine with Python 3.10-3.13 and make:
 #   make demo   create .venv, install everything, run the main job on a bundled example
 #   make test   same environment, whole test suite
 PYTHON ?= python3
@@ -20,10 +20,15 @@ $(VENV)/COLCON_IGNORE: $(STAMP)
 	@touch $@
 
 $(STAMP): requirements.txt setup.py setup.cfg
+	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if (3, 10) <= v < (3, 14) \
+	    else "make: the ROS 2 Jazzy wheels need CPython 3.10-3.13, $(PYTHON) is %d.%d: " \
+	    "run make PYTHON=python3.12 (or another 3.10-3.13) $(MAKECMDGOALS)" % v)'
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade 'pip>=23'
 	$(BIN)/python -m pip install --quiet -r requirements.txt
-	$(BIN)/python -m pip install --quiet --no-build-isolation --no-deps -e .
+	@# setuptools warns on every editable install about same-named folders (none here)
+	PYTHONWARNINGS=ignore:::setuptools.command.editable_wheel \
+	    $(BIN)/python -m pip install --quiet --no-build-isolation --no-deps -e .
 	@touch $(STAMP)
 
 demo: venv

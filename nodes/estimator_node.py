@@ -825,6 +825,7 @@ def main(args=None):
         if rclpy.ok():
             raise
     finally:
+        previous = ignore_sigint()     # a second Ctrl-C must not cut the state save
         if executor is not None:
             if node is not None:
                 # unregister the node's callbacks first: the EventsExecutor aborts the process
@@ -834,9 +835,32 @@ def main(args=None):
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        restore_sigint(previous)
     if executor is not None and opts.executor == 'events':
         exit_after_events_executor(code)
     return code
+
+
+def ignore_sigint():
+    """Ignore further SIGINTs while shutting down (the state save; SIGTERM still ends it).
+
+    Ctrl-C pressed twice, or a SIGINT sent to the process and to its group (``timeout -s
+    INT``), raised KeyboardInterrupt inside the final state write: a traceback, and the
+    state of the run not saved. Returns the handler to give back to :func:`restore_sigint`
+    (None off the main thread).
+    """
+    import signal
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def restore_sigint(previous):
+    """Put back the SIGINT handler :func:`ignore_sigint` replaced (a caller in-process)."""
+    import signal
+    if previous is not None:
+        signal.signal(signal.SIGINT, previous)
 
 
 def exit_after_events_executor(code):

@@ -170,3 +170,52 @@ def test_ride_validation_with_an_unreachable_index_is_quick_with_real_pip(tmp_pa
     last = run.stderr.strip().splitlines()[-1]
     assert last.startswith('vehicle-energy validate: error: could not download '), last
     assert 'Traceback' not in run.stderr and not run.stdout
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('program', ['energy_estimator', 'stack'])
+def test_a_second_ctrl_c_while_the_state_is_saved_is_ignored(tmp_path, program):
+    """Ctrl-C twice (or ``timeout -s INT``, which signals the process and its group).
+
+    The second SIGINT landed in the final state write: a KeyboardInterrupt traceback and the
+    state not saved. The script stops the node as the first Ctrl-C does and sends the second
+    one from inside the state write.
+    """
+    state = tmp_path / 'bev_state.json'
+    script = tmp_path / 'twice.py'
+    script.write_text(
+        'import os, signal, sys\n'
+        'import nodes.estimator_node as node\n'
+        'import nodes.estimator.state as st\n'
+        'real = st.write_state_text\n'
+        'def second_ctrl_c(*args, **kwargs):\n'
+        '    os.kill(os.getpid(), signal.SIGINT)\n'
+        '    return real(*args, **kwargs)\n'
+        'st.write_state_text = second_ctrl_c\n'
+        'def first_ctrl_c(*args, **kwargs):\n'
+        '    raise KeyboardInterrupt\n'
+        'node.spin = first_ctrl_c\n'
+        + ('sys.exit(node.main(["energy_estimator", "--ros-args", "--params-file", '
+           f'"{REPO}/config/bev_compact.yaml", "-p", "node.state_file:={state}"]))\n'
+           if program == 'energy_estimator' else
+           'from nodes.cli.main import main\n'
+           f'sys.exit(main(["stack", "--config", "bev_compact", "--state-file", "{state}"]))\n'))
+    env = dict(os.environ, PYTHONPATH=REPO, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, text=True,
+                          capture_output=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert 'Traceback' not in proc.stderr and 'KeyboardInterrupt' not in proc.stderr
+    assert state.is_file() and '"soc"' in state.read_text()
+
+
+def test_nodes_name_a_missing_or_directory_params_file_in_one_line(tmp_path, capsys):
+    from nodes.can_bridge import main as bridge_main
+    from nodes.estimator_node import main as estimator_main
+    for path, text in ((tmp_path / 'car.yaml', 'no such file'), (tmp_path, 'is a directory')):
+        for name, node_main in (('energy_estimator', estimator_main),
+                                ('can_bridge', bridge_main)):
+            assert node_main([name, '--ros-args', '--params-file', str(path)]) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            # was rcl's "[ERROR] [rcl]: Failed to parse global arguments" and "Couldn't parse
+            # params file: ... Error opening YAML file, at /project/src/parser.c:271, ..."
+            assert err == [f'{name}: error: --params-file {path}: {text}']

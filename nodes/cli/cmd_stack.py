@@ -134,6 +134,8 @@ def run(args):
         if rclpy.ok():
             raise
     finally:
+        from nodes.estimator_node import ignore_sigint, restore_sigint
+        previous = ignore_sigint()       # a second Ctrl-C must not cut the state save
         if executor is not None:
             for node in nodes:           # as in estimator_node.main: callbacks off first
                 executor.remove_node(node)
@@ -141,6 +143,7 @@ def run(args):
         for node in reversed(nodes):
             node.destroy_node()          # the estimator saves its state here
         rclpy.try_shutdown()
+        restore_sigint(previous)
     if executor is not None and args.executor == 'events':
         from nodes.estimator_node import exit_after_events_executor
         exit_after_events_executor(0)

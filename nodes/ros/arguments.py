@@ -81,9 +81,11 @@ def check_ros_arguments(argv):
     files, params = split_ros_arguments(argv)
     in_file = {}
     for f in files:
-        if Path(f).is_file():           # a missing file: rcl's own error says so
-            for k, v in _file_parameters(f).items():
-                in_file[k] = (v, f)
+        if not Path(f).is_file():       # rcl: two lines ("Couldn't parse params file ...")
+            raise ConfigError(f'--params-file {f}: '
+                              + ('is a directory' if Path(f).is_dir() else 'no such file'))
+        for k, v in _file_parameters(f).items():
+            in_file[k] = (v, f)
     for p in params:
         if ':=' not in p:
             continue
