@@ -219,3 +219,11 @@ def test_nodes_name_a_missing_or_directory_params_file_in_one_line(tmp_path, cap
             # was rcl's "[ERROR] [rcl]: Failed to parse global arguments" and "Couldn't parse
             # params file: ... Error opening YAML file, at /project/src/parser.c:271, ..."
             assert err == [f'{name}: error: --params-file {path}: {text}']
+
+
+def test_fleet_vehicles_file_that_is_not_yaml_is_one_line(tmp_path, capsys):
+    bad = tmp_path / 'vehicles.yaml'
+    bad.write_text('vehicles: [van-ev\n')
+    line = one_error(capsys, ['fleet', 'run', str(tmp_path), '--vehicles', str(bad),
+                              '--out', str(tmp_path / 'ds')])
+    assert line.startswith(f'vehicle-energy fleet: error: {bad}: not valid YAML (')  # was 8 lines

@@ -163,7 +163,8 @@ def load_vehicles(path=None, config=None, overrides=(), topics=None, can_map=Non
         except OSError as exc:
             raise VehiclesError(f'{path}: {exc.strerror or exc}') from None
         except yaml.YAMLError as exc:
-            raise VehiclesError(f'{path}: not valid YAML ({exc})') from None
+            raise VehiclesError(f'{path}: not valid YAML ({" ".join(str(exc).split())})') \
+                from None
         if not isinstance(doc, dict):
             raise VehiclesError(f'{path}: expected a mapping with {", ".join(TOP_KEYS)}')
         unknown = set(doc) - set(TOP_KEYS)
