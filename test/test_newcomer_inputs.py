@@ -227,3 +227,24 @@ def test_fleet_vehicles_file_that_is_not_yaml_is_one_line(tmp_path, capsys):
     line = one_error(capsys, ['fleet', 'run', str(tmp_path), '--vehicles', str(bad),
                               '--out', str(tmp_path / 'ds')])
     assert line.startswith(f'vehicle-energy fleet: error: {bad}: not valid YAML (')  # was 8 lines
+
+
+def test_a_bundled_config_installed_as_a_link_is_still_bundled(tmp_path, monkeypatch):
+    """``colcon build --symlink-install``: share/.../config/bicycle.yaml is a link.
+
+    The ride's file defaults (rider weight, CP/W' from the ride's power) were not applied,
+    as if the bundled config were the user's own: ``vehicle-energy ride`` gave other numbers
+    from a colcon workspace than from the venv (7 ride tests failed under ``colcon test``).
+    """
+    from nodes.common import config as config_mod
+    from nodes.rides import evaluate
+    share = tmp_path / 'install' / 'share' / 'vehicle_energy'
+    (share / 'config').mkdir(parents=True)
+    (share / 'config' / 'bicycle.yaml').symlink_to(os.path.join(REPO, 'config', 'bicycle.yaml'))
+    monkeypatch.setattr(config_mod, 'share_dir', lambda: share)
+    _, _, explicit = evaluate.config_with_fragments('bicycle')
+    assert explicit == set()
+    own = tmp_path / 'mine.yaml'
+    own.write_text(open(os.path.join(REPO, 'config', 'bicycle.yaml')).read())
+    _, _, explicit = evaluate.config_with_fragments(str(own))
+    assert 'cyclist.body_mass_kg' in explicit                 # a user's copy stays explicit

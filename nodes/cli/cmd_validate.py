@@ -25,7 +25,8 @@ EXTENSIONS = ('nodes.rides.validation',)
 def register(subparsers):
     """Add the ``validate`` sub-parser with its own subcommands."""
     p = subparsers.add_parser('validate', help='validate the models on shipped public data',
-                              description=__doc__.splitlines()[0])
+                              description='The models against public measured data '
+                                          'shipped with them (and, for rides, downloaded).')
     sub = add_commands(p, 'validate_command', 'DATA')
     for name, helptext in (('epa', 'EPA Test Car List, gasoline (city and highway)'),
                            ('bev', 'EPA Test Car List, battery-electric (wall energy)')):

@@ -27,6 +27,7 @@ RMSE, Pearson correlation).
 """
 from dataclasses import dataclass, field
 import datetime as _dt
+from pathlib import Path
 
 import numpy as np
 
@@ -369,6 +370,17 @@ def residual_breakdown(t_s, dt_s, estimated_w, measured_w, speed_mps, slope_rad,
     return groups
 
 
+def _bundled(path, config_dir):
+    """Whether ``path`` is a bundled config: in ``config_dir``, whether or not either is a link.
+
+    ``colcon build --symlink-install`` installs each bundled file as a link into the build
+    tree: the file's resolved folder is then not the installed ``config/`` (the bundled
+    config was taken for the user's own, and the ride file's defaults were not applied).
+    """
+    config_dir = Path(config_dir).resolve()
+    return path.absolute().parent.resolve() == config_dir or path.resolve().parent == config_dir
+
+
 def config_with_fragments(config='bicycle', calibrations=(), overrides=()):
     """(base config name/path, override list, explicit keys) of config + fragments + --set.
 
@@ -385,7 +397,7 @@ def config_with_fragments(config='bicycle', calibrations=(), overrides=()):
         base = 'bicycle'
         extra += list(flat.items())
         explicit |= set(flat)
-    elif path.resolve().parent != (share_dir() / 'config').resolve():
+    elif not _bundled(path, share_dir() / 'config'):
         explicit |= {k for k in flat if k.startswith(('road_load.', 'vehicle.mass',
                                                       'cyclist.body_mass', 'cyclist.crit',
                                                       'cyclist.w_prime'))}

@@ -563,7 +563,7 @@ def run(args):
 def register(subparsers):
     """Add the ``rides`` parser (mounted as ``vehicle-energy validate rides``)."""
     p = subparsers.add_parser('rides', help='real-ride validation of the rider power estimate',
-                              description=__doc__.split('\n\n')[0])
+                              description=__doc__.split('\n\n')[0].replace('``', ''))
     add_arguments(p)
     p.set_defaults(func=run)
     return p
@@ -572,7 +572,7 @@ def register(subparsers):
 def main(argv=None):
     """``python -m nodes.rides.validation``."""
     p = argparse.ArgumentParser(prog='python -m nodes.rides.validation',
-                                description=__doc__.split('\n\n')[0])
+                                description=__doc__.split('\n\n')[0].replace('``', ''))
     add_arguments(p)
     args = p.parse_args(argv)
     try:
