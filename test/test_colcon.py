@@ -239,6 +239,14 @@ def test_installed_cli_uses_share_directory(workspace, install_base):
     assert runs['bev_compact']['powertrain'] == 'bev'
     assert runs['bev_compact']['kwh_per_100km'] > 0
     assert runs['bev_compact']['duration_s'] == runs['icev_compact']['duration_s'] > 1000
+    # a ride with the bundled bicycle config takes the ride file's defaults in both installs
+    # (with --symlink-install the bundled config is a link: it was taken for the user's own)
+    ride = shlex.quote(str(prefix / 'share' / PKG / 'config' / 'rides' /
+                           'mtb_lap_wahoo_power.fit'))
+    rider = json.loads(_in_workspace(workspace, install_base,
+                                     f'{exe} ride {ride} --json').stdout)['rider_and_bike']
+    assert rider['critical_power']['source'] == 'ride mean-maximal power', rider
+    assert 'cyclist.critical_power_w' in rider['applied'], rider
     py = shlex.quote(sys.executable)
     probe = json.loads(_in_workspace(workspace, install_base,
                                      f'{py} -c {shlex.quote(PROBE)}').stdout)
