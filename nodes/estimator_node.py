@@ -685,9 +685,11 @@ class EstimatorNode(Node):
                         f'the periodic save to {self.core.state_file} did not finish within '
                         f'{SAVE_WAIT_S:g} s; saving the final state anyway')
                 err = self.core.save()
-                # after rclpy.shutdown the node's logger cannot reach /rosout: log locally
+                # after rclpy.shutdown the node's logger cannot reach /rosout: log locally,
+                # under a name /rosout has no publisher for (the node's own name printed
+                # 'Failed to publish log message to rosout' on every Ctrl-C)
                 log = (self.get_logger() if self.context.ok()
-                       else rclpy.logging.get_logger(self.get_name()))
+                       else rclpy.logging.get_logger(f'{self.get_name()}.exit'))
                 if not err:
                     log.info(f'state saved to {self.core.state_file}')
                 else:

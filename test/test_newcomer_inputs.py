@@ -248,3 +248,38 @@ def test_a_bundled_config_installed_as_a_link_is_still_bundled(tmp_path, monkeyp
     own.write_text(open(os.path.join(REPO, 'config', 'bicycle.yaml')).read())
     _, _, explicit = evaluate.config_with_fragments(str(own))
     assert 'cyclist.body_mass_kg' in explicit                 # a user's copy stays explicit
+
+
+@pytest.mark.ros
+def test_ctrl_c_of_the_readme_node_prints_no_rosout_failure(tmp_path):
+    """``energy_estimator ... # runs until Ctrl-C`` of the README: a clean stop.
+
+    The final "state saved" line went to a logger of the node's name after rclpy's SIGINT
+    handler had shut the context down: rcl printed "Failed to publish log message to rosout:
+    publisher's context is invalid, at /project/src/rcl/publisher.c:423".
+    """
+    import signal
+    state = tmp_path / 'bev_state.json'
+    env = dict(os.environ, PYTHONPATH=REPO, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.Popen([sys.executable, '-m', 'nodes.estimator_node', '--ros-args',
+                             '--params-file', os.path.join(REPO, 'config', 'bev_compact.yaml'),
+                             '-p', f'node.state_file:={state}'], env=env, cwd=tmp_path,
+                            stderr=subprocess.PIPE, text=True)
+    import threading
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 60
+        while not any('publishing' in ln for ln in lines) and time.monotonic() < deadline:
+            time.sleep(0.1)                                    # started: spinning
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+        reader.join(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err = ''.join(lines)
+    assert proc.returncode == 0, err
+    assert f'state saved to {state}' in err
+    assert 'rosout' not in err and 'Traceback' not in err, err
