@@ -283,3 +283,16 @@ def test_ctrl_c_of_the_readme_node_prints_no_rosout_failure(tmp_path):
     assert proc.returncode == 0, err
     assert f'state saved to {state}' in err
     assert 'rosout' not in err and 'Traceback' not in err, err
+
+
+@pytest.mark.ros
+def test_demo_output_is_its_own_lines_without_the_nodes_info(tmp_path):
+    """``make demo``: "[INFO] [...] [vehicle_energy_replay_...]" lines interleaved its table."""
+    env = dict(os.environ, PYTHONPATH=REPO, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    r = subprocess.run([sys.executable, '-m', 'nodes.cli.demo', '--out', str(tmp_path),
+                        '--cycle', 'us06', '--configs', 'bev_compact', 'icev_compact',
+                        '--no-fleet'], cwd=REPO, env=env, capture_output=True, text=True,
+                       timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert '(agree)' in r.stdout
+    assert '[INFO]' not in r.stderr + r.stdout, r.stderr

@@ -84,6 +84,11 @@ def run_replay(configs, cycle, name, out, rate_hz):
     if bags.exists():
         shutil.rmtree(bags)
     summaries, runs = [], []
+    # the demo prints its own lines: the replayed nodes' start-up INFO would interleave them
+    # ("[INFO] [...] [vehicle_energy_replay_...energy_estimator]: ... publishing ..."); their
+    # warnings and errors still show
+    from rclpy.logging import LoggingSeverity, set_logger_level
+    set_logger_level('', LoggingSeverity.WARN)
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
