@@ -93,6 +93,12 @@ def run(args):
     if args.state_file:
         flat['node.state_file'] = args.state_file
     bridge_params = can_params(args)
+    if bridge_params.get('log_file'):     # before any node starts: one line, exit code 2
+        from nodes.can.logs import check_log
+        try:
+            check_log(bridge_params['log_file'])
+        except (ValueError, FileNotFoundError) as exc:
+            raise StackError(f'--can-log: {exc}') from None
     argv = ['vehicle-energy-stack'] + (['--ros-args', *args.ros_args] if args.ros_args else [])
     try:
         rclpy.init(args=argv)
@@ -128,6 +134,8 @@ def run(args):
         if rclpy.ok():
             raise
     finally:
+        from nodes.estimator_node import ignore_sigint, restore_sigint
+        previous = ignore_sigint()       # a second Ctrl-C must not cut the state save
         if executor is not None:
             for node in nodes:           # as in estimator_node.main: callbacks off first
                 executor.remove_node(node)
@@ -135,6 +143,7 @@ def run(args):
         for node in reversed(nodes):
             node.destroy_node()          # the estimator saves its state here
         rclpy.try_shutdown()
+        restore_sigint(previous)
     if executor is not None and args.executor == 'events':
         from nodes.estimator_node import exit_after_events_executor
         exit_after_events_executor(0)
