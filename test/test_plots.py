@@ -147,3 +147,46 @@ def test_opaque_png_has_savefigs_pixels_in_rgb(tmp_path):
     fig.patch.set_alpha(0.5)
     save_figure(fig, tmp_path / 'alpha.png', dpi=plots.DPI, opaque_png=True)
     assert Image.open(tmp_path / 'alpha.png').mode == 'RGBA'
+
+
+def test_plot_runs_keeps_a_run_in_one_colour_and_the_legends_off_the_data(tmp_path,
+                                                                          monkeypatch):
+    """A run has one colour in every panel, the kind the line style, legends off the panels.
+
+    The energy kind: fuel solid, electric dashed; every legend lies right of its panel.
+    Independent check: the colours, styles and window extents read back from the figure.
+    """
+    from matplotlib.colors import to_rgba
+    figures = []
+    save = plots.save_figure
+
+    def capture(fig, path, **kw):
+        fig.canvas.draw()
+        figures.append(fig)
+        return save(fig, path, **kw)
+
+    monkeypatch.setattr(plots, 'save_figure', capture)
+    t = np.arange(1.0, 101.0)
+    v = np.abs(np.sin(t / 10)) * 15
+    runs = [('car', dict(t_s=t, dt_s=np.ones(100), speed_mps=v, wheel_power_w=v * 900,
+                         fuel_power_w=v * 3000)),
+            ('ev', dict(t_s=t, dt_s=np.ones(100), speed_mps=v, wheel_power_w=v * 900,
+                        electric_power_w=v * 1000, soc=np.linspace(0.9, 0.8, 100)))]
+    plots.plot_runs(runs, tmp_path / 'r.png', title='two runs')
+    fig, = figures
+    ax_v, ax_p, ax_soc, ax_e = fig.axes
+    colour = {line.get_label(): line.get_color() for line in ax_v.lines}
+    assert set(colour) == {'car', 'ev'} and colour['car'] != colour['ev']
+    for ax in (ax_p, ax_e):
+        styles = {(line.get_color(), line.get_linestyle()) for line in ax.lines
+                  if to_rgba(line.get_color()) != (0.0, 0.0, 0.0, 1.0)}   # not the wheel
+        assert styles == {(colour['car'], '-'), (colour['ev'], '--')}
+    assert [line.get_color() for line in ax_soc.lines] == [colour['ev']]
+    assert [text.get_text() for text in ax_p.get_legend().get_texts()] == \
+        ['fuel', 'electric', 'wheel (car)']
+    renderer = fig.canvas.get_renderer()
+    for ax in (ax_v, ax_p):
+        legend = ax.get_legend().get_window_extent(renderer)
+        assert legend.x0 >= ax.get_window_extent(renderer).x1
+        assert legend.x1 <= fig.bbox.x1
+    assert ax_soc.get_legend() is None and ax_e.get_legend() is None

@@ -20,18 +20,19 @@ PNG_COMPRESS_LEVEL = 3       # zlib level of the PNG: half the time of 6, the sa
 DPI = 110
 
 
-def _figure(n):
+def _figure(n, legend_in=0.0):
     """``n`` stacked panels sharing x, 10 in wide, placed by :func:`_margins`.
 
-    A bare ``Figure`` on an Agg canvas: no pyplot (no figure manager, nothing global to
-    close, and ``matplotlib.pyplot`` is not imported).
+    ``legend_in`` [inch] widens the figure by a column right of the panels for legends that
+    must not cover the data. A bare ``Figure`` on an Agg canvas: no pyplot (no figure
+    manager, nothing global to close, and ``matplotlib.pyplot`` is not imported).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    fig = Figure(figsize=(10, 2.3 * n), dpi=DPI)
+    fig = Figure(figsize=(10 + legend_in, 2.3 * n), dpi=DPI)
     FigureCanvasAgg(fig)
     axes = fig.subplots(n, 1, sharex=True)
-    _margins(fig)
+    _margins(fig, legend_in)
     return fig, axes
 
 
@@ -42,26 +43,33 @@ def _line(ax, x, y, *args, **kwargs):
     return ax.plot(*minmax_columns(x, y, columns), *args, **kwargs)
 
 
-def _margins(fig):
+def _margins(fig, legend_in=0.0):
     """Place the panels with :data:`MARGINS_IN` (no layout pass: the figure renders once)."""
     w, h = fig.get_size_inches()
     m = MARGINS_IN
     n = len(fig.axes)
     height = (h - m['bottom'] - m['top'] - (n - 1) * m['gap']) / n
-    fig.subplots_adjust(left=m['left'] / w, right=1 - m['right'] / w, bottom=m['bottom'] / h,
+    right = m['right'] + legend_in
+    fig.subplots_adjust(left=m['left'] / w, right=1 - right / w, bottom=m['bottom'] / h,
                         top=1 - m['top'] / h, hspace=m['gap'] / height)
 
 
-def _finish(fig, axes, path, title):
+def _finish(fig, axes, path, title, outside=False):
     """Grid, legends (where a panel has labels), title; save the image at ``path``.
 
-    The layout is fixed (:func:`_margins`) rather than ``tight_layout``, which measures every
-    tick label by drawing the figure once more before ``savefig`` draws it.
+    ``outside``: each legend goes right of its panel (the column :func:`_figure` reserved
+    with ``legend_in``) instead of inside its upper right corner. The layout is fixed
+    (:func:`_margins`) rather than ``tight_layout``, which measures every tick label by
+    drawing the figure once more before ``savefig`` draws it.
     """
     for ax in axes:
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, loc='upper right')
+            if outside:
+                ax.legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0),
+                          borderaxespad=0.0, frameon=False)
+            else:
+                ax.legend(fontsize=7, loc='upper right')
     if title:
         axes[0].set_title(title)
     return save_figure(fig, Path(path), dpi=DPI, opaque_png=True,
@@ -111,38 +119,56 @@ def minmax_columns(x, y, columns):
     return x[keep], y[keep]
 
 
+# line style of each energy kind in the power and cumulative panels (colour = the run)
+KIND_STYLES = (('fuel_power_w', 'fuel', '-'), ('electric_power_w', 'electric', '--'),
+               ('metabolic_power_w', 'metabolic', ':'))
+LEGEND_IN = 2.3                  # the legend column right of the panels [inch]
+
+
 def plot_runs(runs, path, title=''):
     """Plot one or more runs (list of (label, outputs dict)) into a PNG at ``path``.
 
-    Panels: speed; wheel/fuel/battery power; SoC (when present); cumulative energy [MJ].
+    Panels: speed; wheel/fuel/battery/metabolic power; SoC (when present); cumulative energy
+    [MJ]. A run keeps its colour in every panel (its name is in the legend of the speed
+    panel); the energy kind is the line style (legend of the power panel: fuel solid,
+    electric dashed, metabolic dotted). The legends stand right of the panels, off the data.
     Returns the path.
     """
+    from matplotlib.lines import Line2D
     has_soc = any('soc' in out for _, out in runs)
     n = 4 if has_soc else 3
-    fig, axes = _figure(n)
+    fig, axes = _figure(n, LEGEND_IN)
     ax_v, ax_p, *rest = axes
     ax_e = rest[-1]
-    for label, out in runs:
+    kinds = []
+    for k, (label, out) in enumerate(runs):
         t = out['t_s']
-        _line(ax_v, t, out['speed_mps'] * 3.6, lw=0.8, label=label)
-        for key, style in (('fuel_power_w', '-'), ('electric_power_w', '-'),
-                           ('metabolic_power_w', '-')):
+        colour = f'C{k % 10}'
+        _line(ax_v, t, out['speed_mps'] * 3.6, color=colour, lw=0.8, label=label)
+        for key, kind, style in KIND_STYLES:
             if key in out:
-                _line(ax_p, t, out[key] / 1e3, style, lw=0.7,
-                      label=f'{label}: {key.replace("_power_w", "")}')
-                _line(ax_e, t, np.cumsum(out[key] * out['dt_s']) / 1e6, lw=0.9,
-                      label=f'{label}: {key.replace("_power_w", "")}')
+                kinds += [] if kind in kinds else [kind]
+                _line(ax_p, t, out[key] / 1e3, style, color=colour, lw=0.7)
+                _line(ax_e, t, np.cumsum(out[key] * out['dt_s']) / 1e6, style, color=colour,
+                      lw=0.9)
         if has_soc and 'soc' in out:
-            _line(rest[0], t, out['soc'], lw=0.9, label=label)
-    _line(ax_p, runs[0][1]['t_s'], runs[0][1]['wheel_power_w'] / 1e3, 'k', lw=0.4, alpha=0.5,
-          label='wheel (first run)')
+            _line(rest[0], t, out['soc'], color=colour, lw=0.9)
+    _line(ax_p, runs[0][1]['t_s'], runs[0][1]['wheel_power_w'] / 1e3, 'k', lw=0.4, alpha=0.5)
+    styles = {kind: style for _, kind, style in KIND_STYLES}
+    handles = [Line2D([], [], color='0.3', ls=styles[kind], lw=0.9, label=kind)
+               for kind in kinds]
+    handles.append(Line2D([], [], color='k', lw=0.4, alpha=0.5,
+                          label=f'wheel ({runs[0][0]})' if len(runs) > 1 else 'wheel'))
+    ax_p.legend(handles=handles, fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0),
+                borderaxespad=0.0, frameon=False)
     ax_v.set_ylabel('speed [km/h]')
     ax_p.set_ylabel('power [kW]')
     ax_e.set_ylabel('cumulative [MJ]')
     ax_e.set_xlabel('time [s]')
     if has_soc:
         rest[0].set_ylabel('SoC [-]')
-    return _finish(fig, axes, path, title)
+    # the power panel's lines carry no label: _finish leaves its legend of styles as it is
+    return _finish(fig, axes, path, title, outside=True)
 
 
 def plot_evaluation(series, path, title=''):
