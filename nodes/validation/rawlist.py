@@ -13,6 +13,8 @@ saying which layout it is and what it lacks (:func:`layout`).
   configuration with an FTP (all three bags) and an HWFE test, repeated tests averaged
   harmonically (fuel per distance), plug-ins and full hybrids removed, 48 V mild hybrids
   flagged, the SAE J2951 drive-quality ratings of the tests averaged;
+- :func:`select_hybrid`: the full hybrids the gasoline filter removes, plug-ins left out,
+  with the same grouping and averaging (their FTP and HWFE are charge-sustaining);
 - :func:`select_bev`: battery-electric vehicles with both charge-depleting tests, the result
   converted to energy from the wall in kWh/100 mi (3370.5 / MPGe, or kWh/100 mi as listed),
   rows with an implausible highway/city ratio dropped as entry errors.
@@ -38,6 +40,7 @@ from nodes.common.config import share_dir
 VALIDATION_DIR = share_dir() / 'config' / 'validation'
 GASOLINE_OUT = VALIDATION_DIR / 'epa_2022_gasoline_cars.csv'
 BEV_OUT = VALIDATION_DIR / 'epa_2022_bev.csv'
+HEV_OUT = VALIDATION_DIR / 'epa_2022_hev.csv'
 
 # EPA's files come in three layouts (the data-file instructions EPA publishes with the lists,
 # and the readers of the whole series): LAYOUTS below. The named layout (the 2009 late
@@ -169,6 +172,13 @@ DRIVE_NOT_GIVEN = 99.0
 # names them; kept as engine vehicles, flagged in the output column ``mild_hybrid``
 MILD_HYBRID_NAMES = re.compile(r'mhev|etorque|eq ?boost|mild', re.I)
 GASOLINE_COLUMNS = [k for k, _ in KEEP] + FE_COLUMNS + ['mild_hybrid'] + DRIVE_COLUMNS
+HEV_COLUMNS = [k for k, _ in KEEP] + FE_COLUMNS + DRIVE_COLUMNS
+# plug-in hybrids among the names :func:`is_hybrid` matches (their charge-sustaining FTP and
+# HWFE are in the list, their charge-depleting tests not always under the same test vehicle):
+# plug-in, PHEV, Prime (Toyota), Energi (Ford), Recharge (Volvo), NNNh+ (Lexus), NNNe (BMW),
+# Revero (Karma, a series plug-in), T8 (Volvo)
+PLUG_IN_NAMES = re.compile(r'plug|phev|prime|energi|recharge|\d{3}h\+|\d{3}e\b|revero|\bt8\b',
+                           re.I)
 BEV_COLUMNS = [k for k, _ in BEV_KEEP] + BEV_FE_COLUMNS
 # numbers a kept test must have: source column -> must be > 0 (else: finite)
 NUMBERS = {'Equivalent Test Weight (lbs.)': True, 'Rated Horsepower': True,
@@ -511,6 +521,25 @@ def select_gasoline(rows):
 
     Output rows have the columns :data:`GASOLINE_COLUMNS` (text, as shipped).
     """
+    return _select_engine_vehicles(rows, hybrids=False)
+
+
+def select_hybrid(rows):
+    """The full-hybrid subset of a list's rows: a :class:`Selection`.
+
+    The same filter, grouping and averaging as :func:`select_gasoline`, the other side of
+    its hybrid test: rows :func:`is_hybrid` names, without the plug-ins (a
+    charge-depleting test of the same test vehicle, or a plug-in name,
+    :data:`PLUG_IN_NAMES`, for plug-ins whose charge-depleting tests the list files under
+    another test vehicle). The FTP and HWFE of a full hybrid are charge-sustaining
+    (SAE J1711). 48 V mild hybrids are not full hybrids: they stay with the gasoline
+    vehicles. Output rows have the columns :data:`HEV_COLUMNS`.
+    """
+    return _select_engine_vehicles(rows, hybrids=True)
+
+
+def _select_engine_vehicles(rows, hybrids):
+    """:func:`select_gasoline` (``hybrids`` False) or :func:`select_hybrid` (True)."""
     cd_ids = {r['Test Vehicle ID'] for r in rows if _is(r['Test Category'], ('CD',))}
     groups = collections.OrderedDict()
     dropped = collections.Counter()
@@ -523,8 +552,12 @@ def select_gasoline(rows):
             dropped['analytically derived, not measured'] += 1
         elif r['Test Vehicle ID'] in cd_ids:
             dropped['plug-in (its test vehicle has a charge-depleting test)'] += 1
-        elif is_hybrid(r):
+        elif not hybrids and is_hybrid(r):
             dropped['full hybrid (model name or engine)'] += 1
+        elif hybrids and not is_hybrid(r):
+            dropped['not a full hybrid (model name or engine)'] += 1
+        elif hybrids and PLUG_IN_NAMES.search(r['Represented Test Veh Model']):
+            dropped['plug-in (model name)'] += 1
         elif (_is(r['Test Category'], ('FTP',))
               and _is(r['Test Procedure Description'], FTP_PROCEDURES)):
             if not all(_positive(r[f'FE Bag {i}']) for i in (1, 2, 3)):
@@ -559,7 +592,8 @@ def select_gasoline(rows):
         for i in (1, 2, 3):
             row[f'ftp_bag{i}_mpg'] = f'{_harmonic([t[f"FE Bag {i}"] for t in f]):.4f}'
         row['hwfe_mpg'] = f'{_harmonic([t["RND_ADJ_FE"] for t in tests["HWY"]]):.4f}'
-        row['mild_hybrid'] = 'Y' if MILD_HYBRID_NAMES.search(row['model']) else 'N'
+        if not hybrids:
+            row['mild_hybrid'] = 'Y' if MILD_HYBRID_NAMES.search(row['model']) else 'N'
         for test, kind in (('ftp', 'FTP'), ('hwfe', 'HWY')):
             for name, text in drive_quality(tests[kind]).items():
                 row[f'{test}_{name}'] = text
@@ -705,6 +739,11 @@ BEV_REQUIRED = [c for c in GASOLINE_REQUIRED if c not in (
 def gasoline_subset(path):
     """Read the raw list at ``path`` and select its gasoline subset (:class:`Selection`)."""
     return select_gasoline(read(path, GASOLINE_REQUIRED))
+
+
+def hybrid_subset(path):
+    """Read the raw list at ``path`` and select its full-hybrid subset (:class:`Selection`)."""
+    return select_hybrid(read(path, GASOLINE_REQUIRED))
 
 
 def bev_subset(path):
