@@ -2,7 +2,8 @@
 
 ``validate epa``    gasoline cars and light trucks of the EPA 2022 Test Car List
 ``validate bev``    its battery-electric vehicles (energy from the wall)
-                    (both: ``--list RAW.csv`` for the raw list of any model year,
+``validate hev``    its full hybrids (charge-sustaining FTP and HWFE)
+                    (all three: ``--list RAW.csv`` for the raw list of any model year,
                     :mod:`nodes.validation.rawlist`)
 ``validate dyno``   per-second fuel against the ANL D3 2018 Camry dynamometer traces
 ``validate all``    everything; ``--write docs/validation.md`` rebuilds that page and its plot
@@ -28,7 +29,8 @@ def register(subparsers):
                               description=__doc__.splitlines()[0])
     sub = add_commands(p, 'validate_command', 'DATA')
     for name, helptext in (('epa', 'EPA Test Car List, gasoline (city and highway)'),
-                           ('bev', 'EPA Test Car List, battery-electric (wall energy)')):
+                           ('bev', 'EPA Test Car List, battery-electric (wall energy)'),
+                           ('hev', 'EPA Test Car List, full hybrids (charge-sustaining)')):
         q = sub.add_parser(name, help=helptext)
         q.add_argument('--worst', type=int, default=10, help='list the N largest errors')
         q.add_argument('--plot', default='', help='predicted-vs-measured PNG to write')
@@ -116,6 +118,10 @@ def _list_command(name):
                 floor_text, floor_summary = _floor(
                     rows, records, epa.spec_table(specs), not args.no_geometry, whole,
                     rawlist.repeat_rows(selection) if selection else None)
+        elif name == 'hev':
+            from nodes.validation import hev
+            rows = selection.rows if selection else None
+            records = hev.records(rows)
         else:
             rows = selection.rows if selection else None
             records = report.bev_records(rows)
@@ -123,7 +129,7 @@ def _list_command(name):
             where = args.raw_list or 'the shipped list'
             raise CliError(f'{where}: none of the {len(records)} vehicles is representable '
                            f"(first: {records[0]['name']}: {records[0]['error_text']})")
-        unit = 'mpg' if name == 'epa' else 'kWh/100 mi'
+        unit = 'kWh/100 mi' if name == 'bev' else 'mpg'
         if args.plot:
             report.plot_predicted_vs_measured(args.plot, [(name.upper(), records, unit)])
         s = report.summary(records)
@@ -139,6 +145,8 @@ def _list_command(name):
         if name == 'epa' and specs != ():
             joined = sum(1 for r in records if r.get('spec_line'))
             s['spec_table_joined'] = joined
+        if name == 'hev':
+            s['charge_sustaining'] = report.hev_summary(records)
         if selection is not None:
             s['selection'] = dict(selection.as_dict(), list=str(args.raw_list))
         failed = [(r['name'], r['error_text']) for r in records if 'error_text' in r]
@@ -163,9 +171,12 @@ def _list_command(name):
                           sep='\n\n', end='\n\n')
                 for key in ('aspiration', 'cycle', 'deactivation', 'geometry'):
                     print(report.error_table(records, key, f'by {key}'), end='\n\n')
-            group = 'transmission' if name == 'epa' else 'drive'
+            group = {'epa': 'transmission', 'bev': 'drive', 'hev': 'architecture'}[name]
             print(report.error_table(records, 'class', 'by class'), end='\n\n')
             print(report.error_table(records, 'group', f'by {group}'), end='\n\n')
+            if name == 'hev':
+                print(report.error_table(records, 'make', 'by maker'), end='\n\n')
+                print(_hev_balance(s['charge_sustaining']), end='\n\n')
             if name == 'bev':
                 print(report.error_table(records, 'machine', 'by machine type'), end='\n\n')
             print(report.worst_table(records, args.worst, unit))
@@ -188,6 +199,16 @@ def _list_command(name):
     return run
 
 
+def _hev_balance(cs):
+    """Lines of the charge-sustaining figures of ``validate hev``."""
+    return '\n'.join(
+        f"{c.upper()}: net |ΔSoC| median {100 * v['median_abs_dsoc']:.1f} points, largest "
+        f"{100 * v['max_abs_dsoc']:.1f}; net stored-energy change within SAE J1711's 1 % "
+        f"of the fuel energy in {100 * v['within_j1711']:.0f} % of the runs (before the "
+        'correction; the fuel is then corrected by ζ_ref ΔE_b)'
+        for c, v in cs.items())
+
+
 def _floor(rows, records, table, geometry, whole, repeats):
     """(markdown, JSON summary) of ``validate epa --floor`` (:mod:`nodes.validation.floor`).
 
@@ -206,11 +227,13 @@ def _raw_selection(path, name):
         return None
     from nodes.validation import rawlist
     try:
-        sel = (rawlist.gasoline_subset if name == 'epa' else rawlist.bev_subset)(path)
+        sel = {'epa': rawlist.gasoline_subset, 'bev': rawlist.bev_subset,
+               'hev': rawlist.hybrid_subset}[name](path)
     except rawlist.ListError as exc:
         raise CliError(str(exc)) from None
     if not sel.rows:
-        what = 'gasoline car or light truck' if name == 'epa' else 'battery-electric vehicle'
+        what = {'epa': 'gasoline car or light truck', 'bev': 'battery-electric vehicle',
+                'hev': 'full hybrid'}[name]
         most = max(sel.dropped_tests.items(), key=lambda kv: kv[1], default=('', 0))
         raise CliError(f'{path}: no {what} passes the filter ({sel.tests_read} tests read'
                        + (f'; most left out as {most[0]}: {most[1]}' if most[1] else '')
@@ -271,7 +294,8 @@ def _all(args):
         print(text)
         return 0
     panels = [('gasoline, EPA 2022 (mpg)', records['gasoline'], 'mpg'),
-              ('BEV, EPA 2022 (kWh/100 mi)', records['bev'], 'kWh/100 mi')]
+              ('BEV, EPA 2022 (kWh/100 mi)', records['bev'], 'kWh/100 mi'),
+              ('full hybrids, EPA 2022 (mpg)', records['hev'], 'mpg')]
     panels += [(f"gasoline, EPA {r['year']} (mpg)", r['gasoline'], 'mpg')
                for _, r in sections if report.summary(r['gasoline'])['representable']]
     report.plot_predicted_vs_measured(plot, panels)

@@ -25,14 +25,16 @@ Architecture → the package's model (:data:`ARCHITECTURES`):
   couples the engine to the wheels at highway cruise, no electrical conversion) is **not**
   modelled: the highway fuel carries the double conversion generator → motor that i-MMD
   avoids there (pessimistic);
-- ``power-split`` (Toyota/Lexus THS, Ford PowerSplit eCVT) → ``hev_series`` (the default,
-  :data:`POWER_SPLIT_MODEL`): the planetary eCVT sets the engine speed free of the vehicle
-  speed, which the series model's optimal operating line represents; what it cannot
-  represent is the mechanical path: in a power split most of the engine power reaches the
-  wheels through the ring gear, only the MG1 → MG2 share is converted twice, so the series
-  model over-counts the electrical loss (pessimistic, most on the highway). The alternative
-  ``hev_parallel`` with a CVT (engine speed from the generic CVT schedule, the whole engine
-  power mechanical) is run beside it and reported apart (``power_split='parallel'``).
+- ``power-split`` (Toyota/Lexus THS, Ford PowerSplit eCVT): two approximations, neither
+  exact. ``hev_parallel`` with a CVT (:data:`POWER_SPLIT_MODEL` ``'parallel'``, the one
+  used): the whole engine power reaches the wheels mechanically, at the engine speed of
+  the generic CVT schedule, the motor adds or takes torque (ECMS); it misses the MG1 → MG2
+  electrical share of the split (optimistic) and the free engine speed (pessimistic).
+  ``hev_series`` (``'series'``): the engine on its optimal operating line, free of the
+  vehicle speed as in the eCVT, but every joule converted twice (generator → motor:
+  pessimistic, most on the highway). The choice between the two was made on the even rows
+  (training half) alone: mean |error| 6.4 % against 14.9 % over both cycles (held-out odd
+  rows: 5.4 % against 14.8 %); both are reported.
 
 Generator of a series model: rated power = the engine's rated power, peak torque
 :data:`GENERATOR_TORQUE_FACTOR` × the engine's rated torque, the generic machine's losses
@@ -41,9 +43,13 @@ table's rated power, maximum speed at :data:`TOP_SPEED_MPH` (series: the reducti
 it; P2: the engine's maximum speed). Battery: the generic circuit battery of the table's
 energy and voltage; a NiMH pack (the generic battery has lithium chemistries only) is
 modelled with the NMC open-circuit curve scaled to its nominal voltage; the resistance is
-that of hybrid power cells (:func:`hev_battery`, :data:`POWER_CELL_R_AH`); its power limits = the traction machines'
-rated power. The EMS (adaptive ECMS) and its constants are those of the shipped
-``config/hev_parallel.yaml`` and ``config/hev_series.yaml``, from SoC 0.55 (mid window).
+that of hybrid power cells (:func:`hev_battery`, :data:`POWER_CELL_R_AH`); its power
+limits = the traction machines' rated power. The engine: the generic engine with the
+table's Atkinson part load and compression ratio; with the manufacturer's maximum brake
+thermal efficiency (``peak_efficiency_pct``) its Willans slope is set so that the map's peak
+equals it (:func:`matched_willans_efficiency`). The EMS (adaptive ECMS) and its constants
+are those of the shipped ``config/hev_parallel.yaml`` and ``config/hev_series.yaml``, from
+SoC 0.55 (mid window).
 
 Charge-sustaining correction (:func:`cs_corrected_fuel_j`): EPA's hybrid tests are
 charge-sustaining (SAE J1711: net battery energy change within 1 % of the fuel energy);
@@ -58,8 +64,9 @@ model's hot UDDS with the generic hot-start penalty and, for the cold UDDS, the 
 cold-start fuel once, weighted 0.43 cold / 0.57 hot; ``hwfet``: HWFE. The hot UDDS against
 bags 3 + 2 is kept as a diagnostic (``hot``): a hybrid's bags are not charge-sustaining
 one by one (bag 1's warm-up charges the battery, bag 2 spends it), so bags 3 + 2 alone
-favour the vehicle. Nothing is tuned on the hybrids: every constant is the gasoline cars'
-or the shipped hybrid configs'.
+favour the vehicle. Nothing continuous is tuned on the hybrids: every constant is the
+gasoline cars' or the shipped hybrid configs'; the one choice made on the data is the
+power-split approximation (on the even rows).
 
 Usage: ``vehicle-energy validate hev`` (``--json``, ``--worst N``).
 """
@@ -76,17 +83,18 @@ from nodes.common.config import read_parameters, share_dir
 from nodes.validation import epa, testlist
 from nodes.validation.testlist import number
 
+POWER_CELL_R_AH = 0.013     # Ω·Ah of a hybrid power cell (2 mΩ × 6.5 Ah)
 DATA = share_dir() / 'config' / 'validation' / 'epa_2022_hev.csv'
 TABLE = share_dir() / 'config' / 'validation' / 'hev_specs.csv'
 COLUMNS = ('make', 'model_pattern', 'displacement_l', 'hp_min', 'hp_max', 'architecture',
-           'engine', 'atkinson', 'compression_ratio', 'peak_efficiency_pct', 'motor_kw', 'battery_kwh', 'battery_v',
-           'chemistry', 'source')
+           'engine', 'atkinson', 'compression_ratio', 'peak_efficiency_pct', 'motor_kw',
+           'battery_kwh', 'battery_v', 'chemistry', 'source')
 ARCHITECTURES = {'power-split': 'hev_series', 'series-clutch': 'hev_series',
                  'parallel-p2': 'hev_parallel'}
 ARCH_LABEL = {'power-split': 'power split (Toyota, Lexus, Ford eCVT)',
               'series-clutch': 'series with engine clutch (Honda i-MMD)',
               'parallel-p2': 'parallel P2 (Hyundai, Kia, Ford MHT, Acura)'}
-POWER_SPLIT_MODEL = 'series'
+POWER_SPLIT_MODEL = 'parallel'
 CHEMISTRIES = ('li-ion', 'nimh')
 CHEMISTRY_MODEL = {'li-ion': 'nmc', 'nimh': 'nmc', '': 'nmc'}
 NUMBERS = ('displacement_l', 'hp_min', 'hp_max', 'compression_ratio', 'peak_efficiency_pct',
@@ -113,7 +121,6 @@ SOC_START = 0.55
 TEMPLATES = {'hev_series': 'hev_series.yaml', 'hev_parallel': 'hev_parallel.yaml'}
 CYCLES = ('udds', 'hwfet')
 J1711_LIMIT = 0.01
-POWER_CELL_R_AH = 0.013     # Ω·Ah of a hybrid power cell (2 mΩ × 6.5 Ah)
 
 _TABLE = []
 _TEMPLATES = {}
@@ -259,8 +266,13 @@ def model_of(spec, power_split=POWER_SPLIT_MODEL):
     return ARCHITECTURES[spec['architecture']]
 
 
-def vehicle_values(row, spec, table, power_split=POWER_SPLIT_MODEL, vc=epa.VehicleConstants()):
-    """Flat config values of one hybrid (see the module docstring)."""
+def vehicle_values(row, spec, table, power_split=POWER_SPLIT_MODEL, vc=epa.VehicleConstants(),
+                   peak_match=True, power_cells=True):
+    """Flat config values of one hybrid (see the module docstring).
+
+    ``peak_match`` False: the generic engine's own Willans slope, not the one matched to the
+    table's peak efficiency; ``power_cells`` False: the generic (energy-cell) resistance.
+    """
     model = model_of(spec, power_split)
     power = number(row, 'rated_hp') * HP_W
     nums, _ = filled(spec, table, power)
@@ -309,7 +321,8 @@ def vehicle_values(row, spec, table, power_split=POWER_SPLIT_MODEL, vc=epa.Vehic
         'battery.max_charge_power_w': motor_w,
         'ems.soc_target': SOC_START,
     })
-    values.update(hev_battery(nums['battery_kwh'], nums['battery_v'], spec['chemistry']))
+    values.update(hev_battery(nums['battery_kwh'], nums['battery_v'], spec['chemistry'],
+                              POWER_CELL_R_AH if power_cells else None))
     if model == 'hev_parallel':
         gears = int(number(row, 'gears', 1)) or 1
         nv = epa.top_gear_nv(row, load_rows())
@@ -343,7 +356,7 @@ def vehicle_values(row, spec, table, power_split=POWER_SPLIT_MODEL, vc=epa.Vehic
             'hybrid.generator_max_speed_radps': 1.2 * w_r * 1.1,
             'hybrid.generator_ratio': 1.0,
         })
-    if spec['peak_efficiency_pct'] is not None:
+    if peak_match and spec['peak_efficiency_pct'] is not None:
         values['engine.willans_efficiency'] = matched_willans_efficiency(
             values, spec['peak_efficiency_pct'] / 100.0)
     return values
@@ -382,18 +395,18 @@ def matched_willans_efficiency(values, target, iters=30):
     return 0.5 * (lo + hi)
 
 
-def hev_battery(energy_kwh, voltage_v, chemistry=''):
+def hev_battery(energy_kwh, voltage_v, chemistry='', r_ah=POWER_CELL_R_AH):
     """Circuit battery values of a hybrid's power-cell pack (generic battery, power cells).
 
     :func:`energy_models.generic.generic_battery` of the chemistry's model
     (:data:`CHEMISTRY_MODEL`) with its resistance scaled from the energy cells' R·Q to the
     power cells' :data:`POWER_CELL_R_AH` (a hybrid pack's cells are built for 20-40 C
     pulses: ~2 mΩ per 6.5 Ah cell, as in ``config/hev_parallel.yaml``, against ~2.5 mΩ per
-    33 Ah of an electric vehicle's energy cell).
+    33 Ah of an electric vehicle's energy cell); ``r_ah`` None: the generic resistance.
     """
     model = CHEMISTRY_MODEL[chemistry]
     out = generic.generic_battery(model, voltage_v, energy_kwh)
-    scale = POWER_CELL_R_AH / generic.CELL_R_AH[model]
+    scale = 1.0 if r_ah is None else r_ah / generic.CELL_R_AH[model]
     out['battery.resistance_ohm'] = [r * scale for r in out['battery.resistance_ohm']]
     return out
 
@@ -424,7 +437,8 @@ def _run(pt, cfg, name):
             / 1e3}
 
 
-def predict(row, spec=None, table=None, power_split=POWER_SPLIT_MODEL, vc=epa.VehicleConstants()):
+def predict(row, spec=None, table=None, power_split=POWER_SPLIT_MODEL, vc=epa.VehicleConstants(),
+            **options):
     """Predicted FTP-composite and HWFE fuel economy [mpg] and diagnostics of one hybrid.
 
     Raises :class:`ConfigError` when the row has no line in the table (no architecture) or
@@ -434,7 +448,7 @@ def predict(row, spec=None, table=None, power_split=POWER_SPLIT_MODEL, vc=epa.Ve
     spec = spec or hev_spec(row, table)
     if not spec:
         raise ConfigError('no line of hev_specs.csv (architecture unknown)')
-    cfg = validate_config(vehicle_values(row, spec, table, power_split, vc))
+    cfg = validate_config(vehicle_values(row, spec, table, power_split, vc, **options))
     zeta = cfg['hybrid.equivalence_factor_ref']
     disp = number(row, 'displacement_l')
     out = {'model': cfg['vehicle.powertrain']}
@@ -470,10 +484,11 @@ def measured(row):
     return {'udds': number(row, 'ftp_mpg'), 'hwfet': number(row, 'hwfe_mpg'), 'hot': hot}
 
 
-def records(rows=None, table=None, power_split=POWER_SPLIT_MODEL):
+def records(rows=None, table=None, power_split=POWER_SPLIT_MODEL, **options):
     """One record per hybrid (report.py's record form) with architecture and model labels.
 
-    ``split``: even rows training, odd rows held out (nothing is tuned: both are reported).
+    ``split``: even rows training, odd rows held out (nothing is tuned: both are reported);
+    ``options``: those of :func:`vehicle_values`.
     """
     rows = load_rows() if rows is None else rows
     table = load_table() if table is None else table
@@ -489,7 +504,7 @@ def records(rows=None, table=None, power_split=POWER_SPLIT_MODEL):
                'group': ARCH_LABEL.get(spec.get('architecture'), 'none'),
                'ruled': filled(spec, table, number(row, 'rated_hp') * HP_W)[1] if spec else []}
         try:
-            p = predict(row, spec, table, power_split)
+            p = predict(row, spec, table, power_split, **options)
         except ConfigError as exc:
             rec['error_text'] = str(exc)
             out.append(rec)
