@@ -121,6 +121,8 @@ SOC_START = 0.55
 TEMPLATES = {'hev_series': 'hev_series.yaml', 'hev_parallel': 'hev_parallel.yaml'}
 CYCLES = ('udds', 'hwfet')
 J1711_LIMIT = 0.01
+# power the chain could not deliver (engine, motor, battery limits): reported, 0 expected
+DEFICITS = ('engine_power_deficit_w', 'motor_power_deficit_w', 'battery_deficit_w')
 
 _TABLE = []
 _TEMPLATES = {}
@@ -433,8 +435,7 @@ def _run(pt, cfg, name):
     drawn = stored_energy_change_j(pt.battery, s0, s1)
     return {'e': e, 'd': d, 'drawn_j': drawn, 'dsoc': s1 - s0, 'first': o['t_s'] <= epa.BAG1_END_S,
             'starts': int(np.sum(o['engine_start'])) if 'engine_start' in o else 0,
-            'unmet_kj': float(np.sum(o.get('engine_power_deficit_w', np.zeros_like(dt)) * dt))
-            / 1e3}
+            'unmet_kj': sum(float(np.sum(o[k] * dt)) for k in DEFICITS if k in o) / 1e3}
 
 
 def predict(row, spec=None, table=None, power_split=POWER_SPLIT_MODEL, vc=epa.VehicleConstants(),
