@@ -159,6 +159,12 @@ def test_one_built_vehicle_runs_charge_sustaining(model_start, powertrain):
         assert abs(p[f'{c}_dsoc']) < 0.06                       # SoC back near 0.55
         assert abs(p[f'{c}_balance']) <= hev.J1711_LIMIT + 0.005
         assert p[f'{c}_unmet_kj'] < 1e-3          # every demand met
+        # the chain: no engine point above the map's peak, machines below 1
+        assert 0.3 < p[f'{c}_engine_eff'] <= hev.peak_brake_efficiency(
+            build_powertrain(cfg).engine) + 1e-9
+        assert 0.75 < p[f'{c}_motor_eff'] < 1.0
+        if powertrain == 'hev_series':
+            assert 0.75 < p[f'{c}_generator_eff'] < 1.0
     m = hev.measured(row)
     for c in hev.CYCLES:
         assert 20.0 < p[c] < 150.0

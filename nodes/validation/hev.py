@@ -424,7 +424,7 @@ def cs_corrected_fuel_j(fuel_j, drawn_j, zeta_ref):
 
 
 def _run(pt, cfg, name):
-    """One cycle: fuel [J], distance [m], stored energy drawn [J], ΔSoC, first-505-s mask."""
+    """One cycle: fuel and distance per interval, stored energy drawn [J], ΔSoC, diagnostics."""
     t, v, slope = testlist.cycle(name)
     res = simulate(pt, t, v, slope)
     o = res.outputs
@@ -433,9 +433,29 @@ def _run(pt, cfg, name):
     d = o['speed_mps'] * dt
     s0, s1 = float(o['soc_start'][0]), float(o['soc'][-1])
     drawn = stored_energy_change_j(pt.battery, s0, s1)
-    return {'e': e, 'd': d, 'drawn_j': drawn, 'dsoc': s1 - s0, 'first': o['t_s'] <= epa.BAG1_END_S,
+    return {'effs': chain_efficiencies(o), 'e': e, 'd': d, 'drawn_j': drawn, 'dsoc': s1 - s0,
             'starts': int(np.sum(o['engine_start'])) if 'engine_start' in o else 0,
             'unmet_kj': sum(float(np.sum(o[k] * dt)) for k in DEFICITS if k in o) / 1e3}
+
+
+def chain_efficiencies(o):
+    """Energy-weighted efficiencies of a run's chain: engine, generator, motor (drive).
+
+    engine = ∫T_e ω_e dt / ∫P_f dt; generator (series) = ∫P_g dt / ∫T_e ω_e dt; motor in
+    traction = ∫T_m ω_m dt / ∫P_m dt over the intervals with T_m ω_m > 0 (NaN when none).
+    """
+    dt = o['dt_s']
+    fuel = float(np.sum(o['fuel_power_w'] * dt))
+    work = float(np.sum(o['engine_torque_nm'] * o['engine_speed_radps'] * dt))
+    tm = o['motor_torque_nm'] * o['motor_speed_radps']
+    drive = tm > 0
+    pm = float(np.sum(np.where(drive, o['motor_power_w'], 0.0) * dt))
+    out = {'engine_eff': work / fuel if fuel > 0 else float('nan'),
+           'motor_eff': float(np.sum(np.where(drive, tm, 0.0) * dt)) / pm if pm > 0
+           else float('nan'), 'generator_eff': float('nan')}
+    if 'generator_power_w' in o and work > 0:
+        out['generator_eff'] = float(np.sum(o['generator_power_w'] * dt)) / work
+    return out
 
 
 def predict(row, spec=None, table=None, power_split=POWER_SPLIT_MODEL, vc=epa.VehicleConstants(),
@@ -467,6 +487,8 @@ def predict(row, spec=None, table=None, power_split=POWER_SPLIT_MODEL, vc=epa.Ve
         out[f'{name}_uncorrected'] = epa._mpg(fuel, dist)
         out[f'{name}_starts'] = r['starts']
         out[f'{name}_unmet_kj'] = r['unmet_kj']
+        for key, value in r['effs'].items():
+            out[f'{name}_{key}'] = value
         if name == 'hwfet':
             out['hwfet'] = epa._mpg(corr, dist)
             continue
@@ -516,7 +538,8 @@ def records(rows=None, table=None, power_split=POWER_SPLIT_MODEL, **options):
             rec[f'{cyc}_pred'], rec[f'{cyc}_meas'] = p[cyc], m[cyc]
             rec[f'{cyc}_err'] = p[cyc] / m[cyc] - 1.0
         for cyc in CYCLES:
-            for key in ('dsoc', 'balance', 'uncorrected', 'starts', 'unmet_kj'):
+            for key in ('dsoc', 'balance', 'uncorrected', 'starts', 'unmet_kj', 'engine_eff',
+                        'generator_eff', 'motor_eff'):
                 rec[f'{cyc}_{key}'] = p[f'{cyc}_{key}']
         out.append(rec)
     return out

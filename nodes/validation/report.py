@@ -1049,18 +1049,27 @@ def hev_reading(recs, variants):
         by.setdefault(r['architecture'], []).append(r)
     for arch, rs in sorted(by.items()):
         a = summary(rs)
-        parts.append(f"{arch}: city {100 * a['udds']['mean']:+.1f} %, highway "
-                     f"{100 * a['hwfet']['mean']:+.1f} %.")
+        parts.append(f"{arch[0].upper() + arch[1:]}: city {100 * a['udds']['mean']:+.1f} %, "
+                     f"highway {100 * a['hwfet']['mean']:+.1f} %.")
+    ser = [r for r in _ok(recs) if r.get('model') == 'hev_series']
+    if ser:
+        med = {k: float(np.nanmedian([r[f'{c}_{k}'] for r in ser for c in ('udds', 'hwfet')]))
+               for k in ('engine_eff', 'generator_eff', 'motor_eff')}
+        parts.append(f"In the series-model rows the chain's median energy-weighted "
+                     f"efficiencies over both cycles are: engine {med['engine_eff']:.3f}, "
+                     f"generator {med['generator_eff']:.3f}, traction motor in drive "
+                     f"{med['motor_eff']:.3f} (the generic machines, inverters included).")
     return ('**Reading.** ' + ' '.join(parts) + ' The Honda i-MMD rows miss by as much in '
             'the city, where the car drives as a series hybrid too, as on the highway: the '
             'unmodelled engine-direct mode is not the main cause; the double conversion '
             'through the generic machines and the engine (no published peak efficiency for '
-            'the Insight and CR-V engines) are, not separated here. The power-split rows '
+            'the Insight and CR-V engines) are the candidates, not separated here. The '
+            'power-split rows '
             'run with the whole engine power mechanical (the electrical share of the split '
             'not charged, optimistic) at the generic CVT schedule\'s engine speed '
             '(pessimistic). The battery\'s resistance matters most in the city '
             '(regeneration at every stop): the energy-cell resistance of an electric '
-            'vehicle\'s pack caps the regeneration at the voltage limit. What is left '
+            'vehicle\'s pack limits the regeneration of a small hybrid pack. What is left '
             'between makers is what the spec table does not say: the real engine map away '
             'from its peak, the EMS the maker calibrated, the regeneration limits and brake '
             'blending.')
@@ -1071,8 +1080,8 @@ def hev_page_parts():
     recs = hev.records()
     alt = hev.records(power_split='series' if hev.POWER_SPLIT_MODEL == 'parallel'
                       else 'parallel')
-    variants = {'without the peak-efficiency match (generic Willans slope)':
+    variants = {'Without the peak-efficiency match (generic Willans slope)':
                 hev.records(peak_match=False),
-                'with the energy-cell resistance of the generic battery':
+                'With the energy-cell resistance of the generic battery':
                 hev.records(power_cells=False)}
     return hev_section(recs, alt, variants), recs, alt
