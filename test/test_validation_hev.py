@@ -33,14 +33,21 @@ RAW = (_pair('CAMRY HYBRID LE', 'H1', make='TOYOTA', disp='2.487')
        + _pair('Niro Hybrid', 'P2', make='KIA', disp='1.6')            # CD test below
        + [_test('Niro Hybrid', 'P2', 'CDU', 120.0, make='KIA', disp='1.6')]
        + _pair('RANGE ROVER MHEV', 'M1', make='LAND ROVER', disp='3.0', ftp=22, hwy=28)
-       + _pair('COROLLA', 'G1', make='TOYOTA', disp='2.0', ftp=35, hwy=50))
+       + _pair('COROLLA', 'G1', make='TOYOTA', disp='2.0', ftp=35, hwy=50)
+       + [_test('F150 HYBRID', 'F1', 'FTP', 30.0, ('29', '31', ''), make='Ford', disp='3.5'),
+          _test('F150 HYBRID', 'F1', 'HWY', 33.0, make='Ford', disp='3.5')])
 
 
 def test_selection_keeps_hybrids_drops_plug_ins_leaves_mild_hybrids(tmp_path):
     path = _write(tmp_path / 'RAW.csv', RAW)
     sel = rawlist.hybrid_subset(path)
-    assert [(r['model'], r['test_vehicle_id']) for r in sel.rows] == [('CAMRY HYBRID LE', 'H1')]
-    row = sel.rows[0]
+    assert [(r['model'], r['test_vehicle_id']) for r in sel.rows] == [   # sorted by make
+        ('F150 HYBRID', 'F1'), ('CAMRY HYBRID LE', 'H1')]
+    # an FTP without all three bags: kept for its composite, the bags empty, counted
+    ford = sel.rows[0]
+    assert (ford['ftp_mpg'], ford['ftp_bag1_mpg'], ford['hwfe_mpg']) == ('30.0000', '', '33.0000')
+    assert sel.notes == ['1 vehicles without all three bag fuel economies (FTP composite only)']
+    row = sel.rows[1]
     # two tests of each kind averaged harmonically (fuel per distance averaged)
     assert float(row['ftp_mpg']) == pytest.approx(2 / (1 / 50 + 1 / 60), abs=1e-4)
     assert float(row['hwfe_mpg']) == pytest.approx(2 / (1 / 48 + 1 / 52), abs=1e-4)
@@ -53,12 +60,14 @@ def test_selection_keeps_hybrids_drops_plug_ins_leaves_mild_hybrids(tmp_path):
     gas = rawlist.gasoline_subset(path)
     assert {r['model']: r['mild_hybrid'] for r in gas.rows} == {
         'RANGE ROVER MHEV': 'Y', 'COROLLA': 'N'}
-    assert gas.dropped_tests['full hybrid (model name or engine)'] == 6
+    assert gas.dropped_tests['full hybrid (model name or engine)'] == 8
 
 
 def test_shipped_subset_is_the_filter_of_its_rows():
     rows = testlist.load_rows(HEV)
-    assert len(rows) == 70
+    assert len(rows) == 81
+    # Ford lists its hybrids' FTPs in two phases: kept, the bag columns empty
+    assert sum(1 for r in rows if not r['ftp_bag2_mpg']) == 11
     assert list(rows[0]) == rawlist.HEV_COLUMNS
     names = ' '.join(r['model'] for r in rows)
     assert not rawlist.PLUG_IN_NAMES.search(names)

@@ -206,7 +206,8 @@ def _hev_balance(cs):
         f"{100 * v['max_abs_dsoc']:.1f}; net stored-energy change within SAE J1711's 1 % "
         f"of the fuel energy in {100 * v['within_j1711']:.0f} % of the runs (before the "
         'correction; the fuel is then corrected by ζ_ref ΔE_b)'
-        for c, v in cs.items())
+        for c, v in cs.items()) + '\nHWFET mean error without the correction: ' \
+        f"{100 * cs['hwfet']['uncorrected_mean']:+.1f} %"
 
 
 def _floor(rows, records, table, geometry, whole, repeats):

@@ -19,7 +19,9 @@ from what a spec sheet says (:func:`vehicle_values`):
 Architecture → the package's model (:data:`ARCHITECTURES`):
 
 - ``parallel-p2`` (Hyundai-Kia TMED, Ford's modular hybrid transmission, Acura NSX) →
-  ``hev_parallel``: motor between engine clutch and gearbox (P2), the list's gearbox;
+  ``hev_parallel``: motor between engine clutch and gearbox (P2), the list's gearbox (the
+  hybrid chain has no torque converter: Ford's modular hybrid transmission keeps one, which
+  the model does not see);
 - ``series-clutch`` (Honda i-MMD) → ``hev_series``: engine-generator on its optimal
   operating line, traction motor to the wheels. The engine-direct mode of i-MMD (a clutch
   couples the engine to the wheels at highway cruise, no electrical conversion) is **not**
@@ -33,8 +35,8 @@ Architecture → the package's model (:data:`ARCHITECTURES`):
   ``hev_series`` (``'series'``): the engine on its optimal operating line, free of the
   vehicle speed as in the eCVT, but every joule converted twice (generator → motor:
   pessimistic, most on the highway). The choice between the two was made on the even rows
-  (training half) alone: mean |error| 6.4 % against 14.9 % over both cycles (held-out odd
-  rows: 5.4 % against 14.8 %); both are reported.
+  (training half) alone: mean |error| 5.5 % against 14.8 % over both cycles (held-out odd
+  rows: 7.1 % against 15.8 %); both are reported.
 
 Generator of a series model: rated power = the engine's rated power, peak torque
 :data:`GENERATOR_TORQUE_FACTOR` × the engine's rated torque, the generic machine's losses
@@ -501,9 +503,10 @@ def predict(row, spec=None, table=None, power_split=POWER_SPLIT_MODEL, vc=epa.Ve
 
 
 def measured(row):
-    """Measured FTP composite (``udds``), HWFE and hot UDDS (bags 3 + 2) [mpg] of one hybrid."""
+    """Measured FTP composite (``udds``), HWFE and hot UDDS (bags 3 + 2; NaN without bags)."""
     d1, d2 = epa.bag_distances()
-    hot = (d1 + d2) / (d1 / number(row, 'ftp_bag3_mpg') + d2 / number(row, 'ftp_bag2_mpg'))
+    b2, b3 = number(row, 'ftp_bag2_mpg'), number(row, 'ftp_bag3_mpg')
+    hot = (d1 + d2) / (d1 / b3 + d2 / b2) if b2 > 0 and b3 > 0 else float('nan')
     return {'udds': number(row, 'ftp_mpg'), 'hwfet': number(row, 'hwfe_mpg'), 'hot': hot}
 
 

@@ -531,7 +531,9 @@ def select_hybrid(rows):
     its hybrid test: rows :func:`is_hybrid` names, without the plug-ins (a
     charge-depleting test of the same test vehicle, or a plug-in name,
     :data:`PLUG_IN_NAMES`, for plug-ins whose charge-depleting tests the list files under
-    another test vehicle). The FTP and HWFE of a full hybrid are charge-sustaining
+    another test vehicle). One difference: an FTP without all three bag fuel economies is
+    kept (Ford lists its hybrids' FTPs in two phases), its bag columns left empty and the
+    vehicles counted in ``notes``. The FTP and HWFE of a full hybrid are charge-sustaining
     (SAE J1711). 48 V mild hybrids are not full hybrids: they stay with the gasoline
     vehicles. Output rows have the columns :data:`HEV_COLUMNS`.
     """
@@ -560,7 +562,7 @@ def _select_engine_vehicles(rows, hybrids):
             dropped['plug-in (model name)'] += 1
         elif (_is(r['Test Category'], ('FTP',))
               and _is(r['Test Procedure Description'], FTP_PROCEDURES)):
-            if not all(_positive(r[f'FE Bag {i}']) for i in (1, 2, 3)):
+            if not hybrids and not all(_positive(r[f'FE Bag {i}']) for i in (1, 2, 3)):
                 dropped['FTP without all three bag fuel economies'] += 1
                 continue
             bad = unusable(r, ('RND_ADJ_FE', 'Test Veh Displacement (L)'))
@@ -582,6 +584,7 @@ def _select_engine_vehicles(rows, hybrids):
             dropped['another test (not FTP or HWFE)'] += 1
     out = []
     vehicles = collections.Counter()
+    no_bags = 0
     for tests in groups.values():
         if not tests['FTP'] or not tests['HWY']:
             vehicles['without both an FTP and an HWFE test'] += 1
@@ -589,8 +592,11 @@ def _select_engine_vehicles(rows, hybrids):
         row = _canonical({name: tests['FTP'][0][src].strip() for name, src in KEEP})
         f = tests['FTP']
         row['ftp_mpg'] = f'{_harmonic([t["RND_ADJ_FE"] for t in f]):.4f}'
+        bags = all(_positive(t[f'FE Bag {i}']) for t in f for i in (1, 2, 3))
+        no_bags += not bags
         for i in (1, 2, 3):
-            row[f'ftp_bag{i}_mpg'] = f'{_harmonic([t[f"FE Bag {i}"] for t in f]):.4f}'
+            row[f'ftp_bag{i}_mpg'] = (f'{_harmonic([t[f"FE Bag {i}"] for t in f]):.4f}'
+                                      if bags else '')
         row['hwfe_mpg'] = f'{_harmonic([t["RND_ADJ_FE"] for t in tests["HWY"]]):.4f}'
         if not hybrids:
             row['mild_hybrid'] = 'Y' if MILD_HYBRID_NAMES.search(row['model']) else 'N'
@@ -599,7 +605,9 @@ def _select_engine_vehicles(rows, hybrids):
                 row[f'{test}_{name}'] = text
         out.append((row, tests))
     out = _sort_with_tests(out)
-    return Selection([r for r, _ in out], len(rows), dropped, vehicles,
+    notes = [f'{no_bags} vehicles without all three bag fuel economies (FTP composite only)'
+             ] if no_bags else []
+    return Selection([r for r, _ in out], len(rows), dropped, vehicles, notes,
                      model_year=model_year(rows), tests=[t for _, t in out])
 
 

@@ -932,23 +932,19 @@ def hev_summary(recs):
     """Charge-sustaining figures of the full-hybrid records: ΔSoC and J1711 balance per cycle.
 
     Per cycle: median and largest |ΔSoC|, the share of runs whose net stored-energy change
-    is within :data:`nodes.validation.hev.J1711_LIMIT` of the fuel energy, the mean error
-    without the correction.
+    is within :data:`nodes.validation.hev.J1711_LIMIT` of the fuel energy; HWFET: the mean
+    error without the correction.
     """
     ok = _ok(recs)
     out = {}
     for c in ('udds', 'hwfet'):
         ds = np.abs([r[f'{c}_dsoc'] for r in ok])
         bal = np.abs([r[f'{c}_balance'] for r in ok])
-        unc = [r[f'{c}_uncorrected'] for r in ok]
-        meas = [r['hwfet_meas'] if c == 'hwfet' else r['hot_meas'] for r in ok]
         out[c] = {'median_abs_dsoc': float(np.median(ds)) if len(ds) else 0.0,
                   'max_abs_dsoc': float(ds.max()) if len(ds) else 0.0,
-                  'within_j1711': float(np.mean(bal <= hev.J1711_LIMIT)) if len(bal) else 0.0,
-                  'uncorrected_vs_hot_mean': float(np.mean(np.array(unc) / meas - 1.0))
-                  if c == 'udds' and ok else None,
-                  'uncorrected_mean': float(np.mean(np.array(unc) / meas - 1.0))
-                  if c == 'hwfet' and ok else None}
+                  'within_j1711': float(np.mean(bal <= hev.J1711_LIMIT)) if len(bal) else 0.0}
+    unc = [r['hwfet_uncorrected'] / r['hwfet_meas'] - 1.0 for r in ok]
+    out['hwfet']['uncorrected_mean'] = float(np.mean(unc)) if unc else 0.0
     return out
 
 
@@ -1051,6 +1047,17 @@ def hev_reading(recs, variants):
         a = summary(rs)
         parts.append(f"{arch[0].upper() + arch[1:]}: city {100 * a['udds']['mean']:+.1f} %, "
                      f"highway {100 * a['hwfet']['mean']:+.1f} %.")
+    mht = [r for r in _ok(recs) if r['make'] == 'FORD'
+           and r['architecture'] == hev.ARCH_LABEL['parallel-p2']]
+    if mht:
+        m = summary(mht)
+        parts.append(f"Of the parallel P2 rows, Ford's modular hybrid transmission ({m['n']}: "
+                     f"Explorer, Police Interceptor, F-150) is optimistic, city "
+                     f"{100 * m['udds']['mean']:+.1f} %, highway {100 * m['hwfet']['mean']:+.1f} "
+                     "%: its 10-speed automatic keeps a torque converter, which the hybrid "
+                     'chain does not model (the gasoline cars\' converter losses are absent), '
+                     'and the EMS has no launch or warm-up constraint of the real one; the '
+                     'causes are not separated here.')
     ser = [r for r in _ok(recs) if r.get('model') == 'hev_series']
     if ser:
         med = {k: float(np.nanmedian([r[f'{c}_{k}'] for r in ser for c in ('udds', 'hwfet')]))
