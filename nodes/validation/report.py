@@ -834,8 +834,10 @@ def page(plot_name=''):
              'vehicle is built from the list\'s columns with the generic models '
              '(`docs/calibration.md`), the gasoline engines also from the published '
              'specifications of their engine family (`config/validation/engine_specs.csv`), '
-             'the BEV drives from their machine types. Error = predicted / measured − 1: of '
-             'fuel economy for gasoline vehicles (+ = optimistic), of energy per distance '
+             'the BEV drives from their machine types, the full hybrids from the hybrid spec '
+             'table (`config/validation/hev_specs.csv`). Error = predicted / measured − 1: '
+             'of fuel economy for gasoline vehicles and hybrids (+ = optimistic), of energy '
+             'per distance '
              'for BEVs (+ = pessimistic).', '',
              '## Per powertrain', '',
              '| powertrain | vehicles | representable | mean abs, both cycles | city mean | '
