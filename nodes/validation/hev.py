@@ -257,6 +257,12 @@ def _engine_powers(rows, table):
             spec['_engine_w'] = number(row, 'rated_hp') * HP_W
 
 
+def _shipped_rows():
+    if 'rows' not in _TEMPLATES:
+        _TEMPLATES['rows'] = load_rows()
+    return _TEMPLATES['rows']
+
+
 def _template(model):
     if model not in _TEMPLATES:
         _TEMPLATES[model] = read_parameters(share_dir() / 'config' / TEMPLATES[model])
@@ -271,11 +277,14 @@ def model_of(spec, power_split=POWER_SPLIT_MODEL):
 
 
 def vehicle_values(row, spec, table, power_split=POWER_SPLIT_MODEL, vc=epa.VehicleConstants(),
-                   peak_match=True, power_cells=True):
+                   peak_match=True, power_cells=True, siblings=None):
     """Flat config values of one hybrid (see the module docstring).
 
-    ``peak_match`` False: the generic engine's own Willans slope, not the one matched to the
-    table's peak efficiency; ``power_cells`` False: the generic (energy-cell) resistance.
+    ``siblings``: the list the row's top-gear N/V is checked against
+    (:func:`nodes.validation.epa.top_gear_nv`; default the shipped subset).
+    ``peak_match`` False: the generic engine's own Willans slope, not the one matched to
+    the table's peak efficiency; ``power_cells`` False: the generic (energy-cell)
+    resistance.
     """
     model = model_of(spec, power_split)
     power = number(row, 'rated_hp') * HP_W
@@ -329,7 +338,7 @@ def vehicle_values(row, spec, table, power_split=POWER_SPLIT_MODEL, vc=epa.Vehic
                               POWER_CELL_R_AH if power_cells else None))
     if model == 'hev_parallel':
         gears = int(number(row, 'gears', 1)) or 1
-        nv = epa.top_gear_nv(row, load_rows())
+        nv = epa.top_gear_nv(row, _shipped_rows() if siblings is None else siblings)
         values.update({
             'vehicle.drivetrain_efficiency': vc.automatic_efficiency,
             'gearbox.model': 'generic', 'gearbox.n_gears': gears,
@@ -518,7 +527,8 @@ def records(rows=None, table=None, power_split=POWER_SPLIT_MODEL, **options):
     """
     rows = load_rows() if rows is None else rows
     table = load_table() if table is None else table
-    _engine_powers(load_rows() + list(rows), table)
+    rows = list(rows)
+    _engine_powers(_shipped_rows() + rows, table)
     out = []
     for i, row in enumerate(rows):
         spec = hev_spec(row, table)
@@ -530,7 +540,7 @@ def records(rows=None, table=None, power_split=POWER_SPLIT_MODEL, **options):
                'group': ARCH_LABEL.get(spec.get('architecture'), 'none'),
                'ruled': filled(spec, table, number(row, 'rated_hp') * HP_W)[1] if spec else []}
         try:
-            p = predict(row, spec, table, power_split, **options)
+            p = predict(row, spec, table, power_split, siblings=rows, **options)
         except ConfigError as exc:
             rec['error_text'] = str(exc)
             out.append(rec)
