@@ -51,7 +51,12 @@ MILD_HYBRID_ENGINE = re.compile(r'48 ?v\b|\bisg\b|eq ?boost|\bmhev\b|mild hybrid
 _TABLE = []
 
 
-def _float(entry, key, line, name):
+def table_number(entry, key, line, name, positive=False):
+    """The number in column ``key`` of a spec-table line, None when empty.
+
+    Not a number, not finite (or, with ``positive``, not > 0): a :class:`ConfigError` naming
+    the table ``name``, the line and the column.
+    """
     text = (entry.get(key) or '').strip()
     if not text:
         return None
@@ -62,7 +67,33 @@ def _float(entry, key, line, name):
             from None
     if not math.isfinite(value):
         raise ConfigError(f'{name} line {line}: {key} = {text!r} is not finite')
+    if positive and value <= 0:
+        raise ConfigError(f'{name} line {line}: {key} = {text!r} must be > 0')
     return value
+
+
+def table_lines(entries, columns, name):
+    """(line number, entry, fields) of each spec-table line; the header is line 1.
+
+    ``fields``: every column of ``columns`` stripped (empty = ''), and ``line``; a column
+    absent from the table is a :class:`ConfigError` naming the table.
+    """
+    for line, e in enumerate(entries, start=2):
+        missing = [k for k in columns if k not in e]
+        if missing:
+            raise ConfigError(f'{name}: missing columns {", ".join(missing)}')
+        p = {k: (e.get(k) or '').strip() for k in columns}
+        p['line'] = line
+        yield line, e, p
+
+
+def model_regex(p, name):
+    """The compiled ``model_pattern`` of a table line (case-insensitive), or a ConfigError."""
+    try:
+        return re.compile(p['model_pattern'], re.IGNORECASE)
+    except re.error as exc:
+        raise ConfigError(f'{name} line {p["line"]}: model_pattern '
+                          f'{p["model_pattern"]!r}: {exc}') from None
 
 
 def parse(entries, name=TABLE.name):
@@ -71,14 +102,9 @@ def parse(entries, name=TABLE.name):
     A bad line is a :class:`ConfigError` naming its line (the header is line 1) and field.
     """
     out = []
-    for line, e in enumerate(entries, start=2):
-        missing = [k for k in COLUMNS if k not in e]
-        if missing:
-            raise ConfigError(f'{name}: missing columns {", ".join(missing)}')
-        p = {k: (e.get(k) or '').strip() for k in COLUMNS}
-        p['line'] = line
+    for line, e, p in table_lines(entries, COLUMNS, name):
         for key in ('displacement_l', 'cylinders', 'hp_min', 'hp_max', 'compression_ratio'):
-            p[key] = _float(e, key, line, name)
+            p[key] = table_number(e, key, line, name)
         _parse_geometry(e, p, line, name)
         if p['displacement_l'] is None:
             raise ConfigError(f'{name} line {line}: displacement_l is required')
@@ -90,11 +116,7 @@ def parse(entries, name=TABLE.name):
             if p[key] and p[key] not in allowed:
                 raise ConfigError(f'{name} line {line}: {key} = {p[key]!r}, allowed '
                                   f'{", ".join(allowed)} or empty')
-        try:
-            p['regex'] = re.compile(p['model_pattern'], re.IGNORECASE)
-        except re.error as exc:
-            raise ConfigError(f'{name} line {line}: model_pattern '
-                              f'{p["model_pattern"]!r}: {exc}') from None
+        p['regex'] = model_regex(p, name)
         out.append(p)
     return out
 
@@ -104,7 +126,7 @@ def _parse_geometry(e, p, line, name):
     for key in GEOMETRY_COLUMNS:
         p[key] = (e.get(key) or '').strip()
     for key, (lo, hi) in GEOMETRY_RANGES.items():
-        p[key] = _float(e, key, line, name)
+        p[key] = table_number(e, key, line, name)
         if p[key] is not None and not lo <= p[key] <= hi:
             raise ConfigError(f'{name} line {line}: {key} = {p[key]:g} outside {lo:g}-{hi:g}')
     if p['valvetrain'] and p['valvetrain'] not in VALVETRAINS:
@@ -140,7 +162,10 @@ def load_table(path=None):
 
 
 def engine_spec(row, table):
-    """The first table line that fits the list row (see the module docstring), or {}."""
+    """The first table line that fits the list row (see the module docstring), or {}.
+
+    A table without a ``cylinders`` column (the hybrid spec table) joins on the others.
+    """
     make = row['make'].strip()
     disp = testlist.number(row, 'displacement_l')
     cyl = testlist.number(row, 'cylinders', 0.0)
@@ -151,7 +176,7 @@ def engine_spec(row, table):
             continue
         if abs(e['displacement_l'] - disp) > DISPLACEMENT_TOL_L + 1e-9:
             continue
-        if e['cylinders'] is not None and cyl and int(e['cylinders']) != int(cyl):
+        if e.get('cylinders') is not None and cyl and int(e['cylinders']) != int(cyl):
             continue
         if e['model_pattern'] and not e['regex'].search(model):
             continue

@@ -171,6 +171,43 @@ def _top_nv_table(rows):
     return out
 
 
+def idle_rpm(row, disp, vc=VehicleConstants()):
+    """Warm idle speed [rpm] of the list's engine, within 500-1000 rpm.
+
+    ``vc.idle_rpm`` scaled by (4 / cylinders) to ``vc.idle_cylinder_exponent``; the cylinders
+    from the displacement at 0.5 L each when the list has none.
+    """
+    z = int(number(row, 'cylinders', 0)) or max(1, round(disp / 0.5))
+    return float(np.clip(vc.idle_rpm * (4.0 / z) ** vc.idle_cylinder_exponent, 500.0, 1000.0))
+
+
+def list_values(row, vc, mass, power, disp, turbo):
+    """The flat config values every vehicle of the list takes from its columns alone.
+
+    Name, test mass ``mass`` [kg] with its rotating share, wheel radius, the target road-load
+    coefficients (``road_load.model`` epa) and the generic engine's rated power ``power`` [W],
+    displacement ``disp`` [L], cylinders, fuel and aspiration (``turbo``): shared by the
+    gasoline cars (:func:`vehicle_values`) and the full hybrids
+    (:func:`nodes.validation.hev.vehicle_values`).
+    """
+    return {
+        'vehicle.name': f"{row['make']} {row['model']}",
+        'vehicle.mass_kg': mass,
+        'vehicle.rotating_mass_kg': vc.rotating_fraction * mass,
+        'vehicle.wheel_radius_m': vc.wheel_radius_m,
+        'road_load.model': 'epa',
+        'road_load.epa_a_lbf': number(row, 'target_a_lbf'),
+        'road_load.epa_b_lbf_per_mph': number(row, 'target_b_lbf_per_mph'),
+        'road_load.epa_c_lbf_per_mph2': number(row, 'target_c_lbf_per_mph2'),
+        'engine.model': 'generic',
+        'engine.rated_power_w': power,
+        'engine.displacement_l': disp,
+        'engine.cylinders': int(number(row, 'cylinders', 0)),
+        'engine.fuel': 'gasoline',
+        'engine.aspiration': 'turbo' if turbo else 'natural',
+    }
+
+
 def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True, siblings=None):
     """Flat config values of one car from its test-list columns (see module docstring).
 
@@ -187,31 +224,17 @@ def vehicle_values(row, vc=VehicleConstants(), specs=None, geometry=True, siblin
     gears = int(number(row, 'gears', 1)) or 1
     kind = gearbox_kind(row)
     rpm = 2 * math.pi / 60
-    z = int(number(row, 'cylinders', 0)) or max(1, round(disp / 0.5))
-    idle = float(np.clip(vc.idle_rpm * (4.0 / z) ** vc.idle_cylinder_exponent, 500.0, 1000.0))
+    idle = idle_rpm(row, disp, vc)
     launch = vc.converter_launch_rpm if kind in ('automatic', 'cvt') else vc.launch_rpm
     converter = kind in ('automatic', 'cvt') and row.get('lockup', 'Y').strip() == 'Y'
     nv = top_gear_nv(row, siblings)
     values = {
+        **list_values(row, vc, mass, power, disp, turbo),
         'gearbox.lockup_speed_mps': vc.lockup_mps if converter else 0.0,
         'gearbox.unlocked_efficiency': vc.unlocked_efficiency,
-        'vehicle.name': f"{row['make']} {row['model']}",
         'vehicle.powertrain': 'icev',
-        'vehicle.mass_kg': mass,
-        'vehicle.rotating_mass_kg': vc.rotating_fraction * mass,
-        'vehicle.wheel_radius_m': vc.wheel_radius_m,
         'vehicle.drivetrain_efficiency': (vc.drivetrain_efficiency if kind == 'manual'
                                           else vc.automatic_efficiency),
-        'road_load.model': 'epa',
-        'road_load.epa_a_lbf': number(row, 'target_a_lbf'),
-        'road_load.epa_b_lbf_per_mph': number(row, 'target_b_lbf_per_mph'),
-        'road_load.epa_c_lbf_per_mph2': number(row, 'target_c_lbf_per_mph2'),
-        'engine.model': 'generic',
-        'engine.rated_power_w': power,
-        'engine.displacement_l': disp,
-        'engine.cylinders': int(number(row, 'cylinders', 0)),
-        'engine.fuel': 'gasoline',
-        'engine.aspiration': 'turbo' if turbo else 'natural',
         'engine.idle_speed_radps': idle * rpm,
         'engine.launch_speed_radps': max(launch, idle) * rpm,
         'engine.aux_power_w': vc.aux_power_w,

@@ -82,7 +82,7 @@ from energy_models.constants import LB_KG
 from energy_models.hybrid import stored_energy_change_j
 from energy_models.params import ConfigError
 from nodes.common.config import read_parameters, share_dir
-from nodes.validation import epa, testlist
+from nodes.validation import engine_specs, epa, testlist
 from nodes.validation.testlist import number
 
 POWER_CELL_R_AH = 0.013     # Ω·Ah of a hybrid power cell (2 mΩ × 6.5 Ah)
@@ -113,7 +113,7 @@ EMPTY_RULES = {'motor_kw': 'median motor / engine rated power of the architectur
                'compression_ratio': 'the generic engine\'s typical ratio',
                'peak_efficiency_pct': 'the generic engine\'s Willans slope (no match)',
                'atkinson': 'N (Otto part load)'}
-DISPLACEMENT_TOL_L = 0.05
+DISPLACEMENT_TOL_L = engine_specs.DISPLACEMENT_TOL_L     # the join of the engine spec table
 HP_W = epa.HP_W
 TOP_SPEED_MPH = 110.0
 MPH_MPS = 0.44704
@@ -135,35 +135,15 @@ def load_rows(path=DATA):
     return testlist.load_rows(path)
 
 
-def _float(e, key, line):
-    text = (e.get(key) or '').strip()
-    if not text:
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        raise ConfigError(f'{TABLE.name} line {line}: {key} = {text!r} is not a number') \
-            from None
-    if not math.isfinite(v) or v <= 0:
-        raise ConfigError(f'{TABLE.name} line {line}: {key} = {text!r} must be > 0')
-    return v
-
-
 def parse(entries):
     """Checked lines of the hybrid spec table: numbers as floats (None = empty).
 
     A bad line is a :class:`ConfigError` naming its line (the header is line 1) and field.
     """
-    import re
     out = []
-    for line, e in enumerate(entries, start=2):
-        missing = [k for k in COLUMNS if k not in e]
-        if missing:
-            raise ConfigError(f'{TABLE.name}: missing columns {", ".join(missing)}')
-        p = {k: (e.get(k) or '').strip() for k in COLUMNS}
-        p['line'] = line
+    for line, e, p in engine_specs.table_lines(entries, COLUMNS, TABLE.name):
         for key in NUMBERS:
-            p[key] = _float(e, key, line)
+            p[key] = engine_specs.table_number(e, key, line, TABLE.name, positive=True)
         if p['displacement_l'] is None:
             raise ConfigError(f'{TABLE.name} line {line}: displacement_l is required')
         if p['architecture'] not in ARCHITECTURES:
@@ -175,7 +155,7 @@ def parse(entries):
         if p['atkinson'] not in ('Y', 'N', ''):
             raise ConfigError(f"{TABLE.name} line {line}: atkinson = {p['atkinson']!r}, "
                               'allowed Y, N or empty')
-        p['regex'] = re.compile(p['model_pattern'], re.IGNORECASE)
+        p['regex'] = engine_specs.model_regex(p, TABLE.name)
         out.append(p)
     return out
 
@@ -196,21 +176,7 @@ def hev_spec(row, table):
     ``model_pattern`` (a regular expression, case-insensitive) found in the list's model
     (empty = any), ``hp_min`` <= rated hp <= ``hp_max`` (empty = unbounded).
     """
-    disp = number(row, 'displacement_l')
-    hp = number(row, 'rated_hp')
-    for e in table:
-        if e['make'] != row['make'].strip():
-            continue
-        if abs(e['displacement_l'] - disp) > DISPLACEMENT_TOL_L + 1e-9:
-            continue
-        if e['model_pattern'] and not e['regex'].search(row.get('model', '')):
-            continue
-        if e['hp_min'] is not None and hp < e['hp_min']:
-            continue
-        if e['hp_max'] is not None and hp > e['hp_max']:
-            continue
-        return e
-    return {}
+    return engine_specs.engine_spec(row, table)
 
 
 def filled(spec, table, rated_power_w):
@@ -296,26 +262,12 @@ def vehicle_values(row, spec, table, power_split=POWER_SPLIT_MODEL, vc=epa.Vehic
                                                    'gearbox.', 'road_load.'))]:
         if not key.startswith(('motor.regen', 'battery.soc_', 'engine.stop_start')):
             del values[key]
-    z = int(number(row, 'cylinders', 0)) or max(1, round(disp / 0.5))
-    idle = float(np.clip(vc.idle_rpm * (4.0 / z) ** vc.idle_cylinder_exponent, 500.0, 1000.0))
+    idle = epa.idle_rpm(row, disp, vc)
     rpm = 2 * math.pi / 60
     motor_w = nums['motor_kw'] * 1e3
     values.update({
-        'vehicle.name': f"{row['make']} {row['model']}",
+        **epa.list_values(row, vc, mass, power, disp, epa.guessed_turbo(row)),
         'vehicle.powertrain': model,
-        'vehicle.mass_kg': mass,
-        'vehicle.rotating_mass_kg': vc.rotating_fraction * mass,
-        'vehicle.wheel_radius_m': vc.wheel_radius_m,
-        'road_load.model': 'epa',
-        'road_load.epa_a_lbf': number(row, 'target_a_lbf'),
-        'road_load.epa_b_lbf_per_mph': number(row, 'target_b_lbf_per_mph'),
-        'road_load.epa_c_lbf_per_mph2': number(row, 'target_c_lbf_per_mph2'),
-        'engine.model': 'generic',
-        'engine.rated_power_w': power,
-        'engine.displacement_l': disp,
-        'engine.cylinders': int(number(row, 'cylinders', 0)),
-        'engine.fuel': 'gasoline',
-        'engine.aspiration': 'turbo' if epa.guessed_turbo(row) else 'natural',
         'engine.atkinson': spec['atkinson'] == 'Y',
         'engine.compression_ratio': spec['compression_ratio'] or 0.0,
         'engine.idle_speed_radps': idle * rpm,
