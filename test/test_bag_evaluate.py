@@ -400,15 +400,31 @@ def test_cli_outputs_and_json(tmp_path, bags):
 
 
 def test_corrupt_and_truncated_bags(tmp_path, bags):
+    # a cut sqlite3 file cannot be opened by SQLite: one line; a cut MCAP file (a recorder
+    # stopped before closing it) is read up to the cut, the lost messages counted
     for storage in ('sqlite3', 'mcap'):
         src = Path(bags['icev_compact', storage])
         bad = tmp_path / f'trunc_{storage}'
         shutil.copytree(src, bad)
         f = bag_io.bag_paths(bad)[0]
         f.write_bytes(f.read_bytes()[:len(f.read_bytes()) // 3])
-        r = _cli('evaluate', bad, '--config', 'icev_compact')
-        assert r.returncode == 2, (storage, r.stdout, r.stderr)
-        assert 'Traceback' not in r.stderr and 'cannot read bag' in r.stderr, r.stderr
+        r = _cli('evaluate', bad, '--config', 'icev_compact', '--json')
+        assert 'Traceback' not in r.stderr
+        if storage == 'sqlite3':
+            assert r.returncode == 2, (storage, r.stdout, r.stderr)
+            assert 'cannot read bag' in r.stderr, r.stderr
+            continue
+        assert r.returncode == 0, r.stderr
+        rep = json.loads(r.stdout)['bag_report']
+        with bag_io.open_bag(src) as reader:
+            total = sum(c.msgcount for c in reader.connections
+                        if c.topic.lstrip('/') in bag_topics.DEFAULT_TOPICS)
+        assert 0 < rep['messages_read'] < total
+        assert rep['messages_lost'] == total - rep['messages_read']
+        assert any('is damaged' in n for n in rep['notes']), rep['notes']
+        assert any(f'{rep["messages_lost"]} of the {total} messages' in n
+                   for n in rep['notes']), rep['notes']
+        assert sorted(p.name for p in bad.iterdir()) == sorted(p.name for p in src.iterdir())
     junk = tmp_path / 'junk'
     junk.mkdir()
     (junk / 'metadata.yaml').write_text('rosbag2_bagfile_information: [not, a, bag')

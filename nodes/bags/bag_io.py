@@ -63,14 +63,31 @@ def register_msg(store, msgtype, text):
     store.register(get_types_from_msg(text, msgtype))
 
 
+def _storage_errors():
+    """Errors of the storage libraries below rosbags: apsw (its SQLite driver), zstd, lz4.
+
+    A damaged page of a ``.db3`` raises ``apsw.CorruptError``, a damaged zstd frame
+    ``ZstdError``: neither is a rosbags error class.
+    """
+    found = [sqlite3.DatabaseError]
+    for module, name in (('apsw', 'Error'), ('compression.zstd', 'ZstdError'),
+                         ('backports.zstd', 'ZstdError'), ('zstandard', 'ZstdError')):
+        try:
+            found.append(getattr(__import__(module, fromlist=[name]), name))
+        except (ImportError, AttributeError):
+            pass
+    from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+    return tuple(found) + (Ros1ReaderError,)
+
+
 def _open_errors():
-    """Exceptions rosbags raises for bags it cannot open (plus sqlite3's and I/O errors)."""
+    """Exceptions rosbags raises for bags it cannot open (plus storage and I/O errors)."""
     from rosbags.highlevel import AnyReaderError
     from rosbags.rosbag2 import ReaderError
     from rosbags.serde import SerdeError
-    return (AnyReaderError, ReaderError, SerdeError, sqlite3.DatabaseError, KeyError,
+    return (AnyReaderError, ReaderError, SerdeError, KeyError,
             EOFError, AssertionError, UnicodeDecodeError, IndexError, TypeError, OSError,
-            ValueError)
+            ValueError, RuntimeError) + _storage_errors()
 
 
 def _read_errors():
@@ -79,14 +96,14 @@ def _read_errors():
     from rosbags.highlevel import AnyReaderError
     from rosbags.rosbag2 import ReaderError
     from rosbags.serde import SerdeError
-    return (AnyReaderError, ReaderError, SerdeError, sqlite3.DatabaseError, EOFError,
-            struct.error)
+    return (AnyReaderError, ReaderError, SerdeError, EOFError,
+            struct.error) + _storage_errors()
 
 
 def describe_error(path, exc):
     """One-line description of why a bag could not be read."""
-    text = str(exc) or exc.__class__.__name__
-    if isinstance(exc, sqlite3.DatabaseError):
+    text = ' '.join(str(exc).split()) or exc.__class__.__name__
+    if isinstance(exc, sqlite3.DatabaseError) or type(exc).__module__.startswith('apsw'):
         text = f'sqlite3 storage unreadable ({text})'
     return f'{path}: cannot read bag: {text} (corrupt, truncated or not a rosbag2 bag?)'
 
@@ -160,6 +177,10 @@ def _tolerant_reader_class():
                 types = dict(default.fielddefs, **types)
             store = get_typestore(Stores.EMPTY)
             store.register(types)
+            # ROS 2 connections carry the RIHS01 hash, ROS 1 ones the md5 sum of the
+            # ROS 1 definition (what AnyReader compares for each)
+            digest = store.hash_rihs01 if self.is2 else (
+                lambda msgtype: store.generate_msgdef(msgtype)[1])
             hashes = {}
             for conn in connections:
                 if conn.id in skipped:
@@ -170,7 +191,7 @@ def _tolerant_reader_class():
                     continue
                 if conn.digest and conn.msgdef.format != MessageDefinitionFormat.NONE:
                     try:
-                        have = hashes.setdefault(conn.msgtype, store.hash_rihs01(conn.msgtype))
+                        have = hashes.setdefault(conn.msgtype, digest(conn.msgtype))
                     except Exception as exc:  # noqa: BLE001 - a dependency is undefined
                         skipped[conn.id] = (conn, f'schema incomplete (no type {exc})')
                         continue
@@ -248,6 +269,152 @@ def storage_target(path):
                    f'"ros2 bag reindex {path} -s {storage}", then read the directory again')
 
 
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+
+def _decompress_prefix(comp, data):
+    """As much of a compressed chunk as decompresses (all of it when it is intact)."""
+    if not comp:
+        return bytes(data)
+    if comp == 'zstd':
+        try:
+            from compression import zstd
+        except ImportError:
+            from backports import zstd
+        dec = zstd.ZstdDecompressor()
+    elif comp == 'lz4':
+        import lz4.frame
+        dec = lz4.frame.LZ4FrameDecompressor()
+    else:
+        return b''
+    out = []
+    step = 1 << 16
+    try:
+        for a in range(0, len(data), step):
+            out.append(dec.decompress(bytes(data[a:a + step])))
+    except Exception:  # noqa: BLE001 - damaged from here on
+        pass
+    return b''.join(out)
+
+
+def _chunk(body):
+    """An MCAP Chunk record body: ``(records, complete)``; records of a cut chunk are the
+    part that decompresses, those of a chunk failing its size or CRC check are None."""
+    import zlib
+    try:
+        size = int.from_bytes(body[16:24], 'little')
+        crc = int.from_bytes(body[24:28], 'little')
+        n = int.from_bytes(body[28:32], 'little')
+        comp = bytes(body[32:32 + n]).decode()
+        m = int.from_bytes(body[32 + n:40 + n], 'little')
+        data = body[40 + n:40 + n + m]
+        data = _decompress_prefix(comp, data)
+        if 40 + n + m > len(body):              # cut: keep the complete records in it
+            return data, False
+        if len(data) != size or (crc and zlib.crc32(data) != crc):
+            return None, True
+        return data, True
+    except Exception:  # noqa: BLE001 - any failure: the chunk is damaged
+        return None, True
+
+
+def _complete_records(data):
+    """Schema, Channel and Message records of a cut chunk that lie wholly in it."""
+    out, off = [], 0
+    while off + 9 <= len(data):
+        end = off + 9 + int.from_bytes(data[off + 1:off + 9], 'little')
+        if end > len(data):
+            break
+        if data[off] in (0x03, 0x04, 0x05):
+            out.append(data[off:end])
+        off = end
+    return b''.join(out)
+
+
+def salvage_mcap(src, dst):
+    """Copy the intact records of a damaged MCAP file to ``dst``: ``(count of chunks dropped,
+    bytes cut at the end)``, or None when not even the header is intact.
+
+    Records are length-prefixed, so the data section is walked from the start: a record
+    that runs past the end of the file (a recorder stopped before closing it) ends the
+    walk, a Chunk that does not decompress to its size or CRC is dropped and the walk goes
+    on, an unknown opcode ends it. The copy gets a DataEnd record and a footer without
+    summary, which rosbags reads by scanning. The input is only read.
+    """
+    import mmap
+    with open(src, 'rb') as fh:
+        size = fh.seek(0, 2)
+        if size < 8 + 9:
+            return None
+        raw = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            if raw[:8] != MCAP_MAGIC or raw[8] != 0x01:
+                return None
+            dropped, off = 0, 8
+            with open(dst, 'wb') as out:
+                out.write(MCAP_MAGIC)
+                while off + 9 <= size:
+                    op = raw[off]
+                    end = off + 9 + int.from_bytes(raw[off + 1:off + 9], 'little')
+                    if not 0x01 <= op <= 0x10 or op in (0x02, 0x0F) or (
+                            op == 0x01 and off != 8):
+                        break
+                    if op == 0x06:
+                        data, whole = _chunk(raw[off + 9:min(end, size)])
+                        if data is None:
+                            dropped += 1
+                        elif not whole:         # the chunk the file ends in
+                            out.write(_complete_records(data))
+                            break
+                        else:                   # its records, unchunked (no index needed)
+                            out.write(data)
+                    elif end > size:
+                        break
+                    elif op in (0x01, 0x03, 0x04, 0x05):   # indexes would point nowhere
+                        out.write(raw[off:end])
+                    off = end
+                out.write(b'\x0f' + (4).to_bytes(8, 'little') + bytes(4))
+                out.write(b'\x02' + (20).to_bytes(8, 'little') + bytes(20) + MCAP_MAGIC)
+            tail = size - off
+            if off + 9 <= size and raw[off] in (0x02, 0x0F):
+                tail = 0                    # the data section ended as written
+            return dropped, tail
+        finally:
+            raw.close()
+
+
+def _metadata_counts(path):
+    """Message counts per topic of a bag directory's metadata.yaml ({} when unreadable)."""
+    meta = Path(path) / 'metadata.yaml'
+    if not meta.is_file():
+        return {}
+    try:
+        import yaml
+        info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+        return {t['topic_metadata']['name']: int(t['message_count'])
+                for t in info['topics_with_message_count']}
+    except Exception:  # noqa: BLE001 - a damaged metadata.yaml gives no expectation
+        return {}
+
+
+def _mcap_file(path, target):
+    """The single MCAP storage file of a bag path, or None."""
+    if Path(target).is_file() and Path(target).suffix == '.mcap':
+        return Path(target)
+    if Path(path).is_dir():
+        found = [p for p in Path(path).iterdir() if p.suffix == '.mcap' and p.is_file()]
+        if len(found) == 1:
+            return found[0]
+    return None
+
+
+def _open_reader(target):
+    reader = _tolerant_reader_class()([target], default_typestore=jazzy_typestore())
+    with _foreign_schema_encodings_as_undefined():
+        reader.open()
+    return reader
+
+
 @contextmanager
 def open_bag(path):
     """Open a rosbag2 directory (or a single .db3/.mcap file) for reading.
@@ -262,13 +429,45 @@ def open_bag(path):
     if not path.exists():
         raise FileNotFoundError(f'{path}: no such bag')
     target, notes = storage_target(path)
+    expected = {}
+    salvage = None
     try:
-        reader = _tolerant_reader_class()([target], default_typestore=jazzy_typestore())
-        with _foreign_schema_encodings_as_undefined():
-            reader.open()
+        reader = _open_reader(target)
     except _open_errors() as exc:
-        raise BagError(describe_error(path, exc)) from None
+        mcap = _mcap_file(path, target)
+        if mcap is None:
+            raise BagError(describe_error(path, exc)) from None
+        import tempfile
+        salvage = tempfile.TemporaryDirectory(prefix='vehicle_energy_salvage_')
+        copy = Path(salvage.name) / mcap.name
+        try:
+            kept = salvage_mcap(mcap, copy)
+            if kept is None:
+                raise BagError(describe_error(path, exc))
+            reader = _open_reader(copy)
+        except BagError:
+            salvage.cleanup()
+            raise
+        except _open_errors():
+            salvage.cleanup()
+            raise BagError(describe_error(path, exc)) from None
+        dropped, tail = kept
+        if not reader.connections:
+            reader.close()
+            salvage.cleanup()
+            raise BagError(describe_error(path, exc).replace(
+                ' (corrupt', ': no intact record in it (corrupt'))
+        expected = _metadata_counts(path)
+        what = []
+        if tail:
+            what.append(f'the last {tail} bytes are cut or unreadable')
+        if dropped:
+            what.append(f'{dropped} damaged chunk(s) dropped')
+        notes.append(f'{mcap.name} is damaged ({" ".join(str(exc).split())}): '
+                     f'{", ".join(what) or "its summary is unreadable"}; the intact records '
+                     f'before and between them are read (a copy in the temporary directory)')
     reader.open_notes = notes
+    reader.expected_counts = expected
     try:
         yield reader
     except BagError:
@@ -280,20 +479,46 @@ def open_bag(path):
             reader.close()
         except Exception:  # noqa: BLE001 - closing a broken bag must not mask the error
             pass
+        if salvage is not None:
+            salvage.cleanup()
 
 
-def iter_messages(reader, connections=(), path=''):
+class ReadLoss:
+    """What a bag's damage cost while its messages were read (see :func:`iter_messages`)."""
+
+    def __init__(self):
+        """Nothing lost yet."""
+        self.read = 0
+        self.error = None
+
+
+def expected_counts(reader, connections):
+    """Messages the bag says the connections hold: metadata.yaml's counts when a damaged
+    file had to be salvaged, else the storage's own (summary or database) counts."""
+    meta = getattr(reader, 'expected_counts', None) or {}
+    return sum(meta.get(c.topic, c.msgcount) for c in connections)
+
+
+def iter_messages(reader, connections=(), path='', loss=None):
     """``reader.messages(connections)`` with any low-level failure turned into BagError.
 
-    Truncated files fail in many ways inside the storage readers (struct, zstd, EOF, value
-    errors); only the iteration itself is wrapped, so errors of the caller's loop body stay
-    what they are.
+    Truncated files fail in many ways inside the storage readers (struct, zstd, apsw, EOF,
+    value errors); only the iteration itself is wrapped, so errors of the caller's loop body
+    stay what they are (a generator never sees them). With a :class:`ReadLoss` ``loss``, a
+    failure after at least one message ends the iteration instead: ``loss.read`` messages
+    were delivered and ``loss.error`` says why the rest could not be read.
     """
+    n = 0
     try:
-        # exceptions of the caller's loop body are raised in the caller, not in here
-        yield from reader.messages(connections=connections)
-    except _open_errors() as exc:
-        raise BagError(describe_error(path or 'bag', exc)) from None
+        for item in reader.messages(connections=connections):
+            n += 1
+            yield item
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - every storage failure is a damaged bag
+        if loss is None or n == 0:
+            raise BagError(describe_error(path or 'bag', exc)) from None
+        loss.read, loss.error = n, describe_error(path or 'bag', exc)
 
 
 def decode_float64(raws, store=None):

@@ -727,6 +727,7 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
         finally:
             if bar is not None:
                 bar.close()
+        expected = bag_io.expected_counts(reader, [c for c, _, _ in used.values()])
     summary = ev.summary()
     if decim is not None and decim.seen:
         # drawn while the table and bag threads may still be writing their last chunks
@@ -736,6 +737,11 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
     for sink in sinks:
         if hasattr(sink, 'close'):
             files.update(sink.close())
+    lost = max(0, expected - read)
+    if ev.loss.error is not None or lost:
+        why = f': {ev.loss.error}' if ev.loss.error is not None else ''
+        notes.append(f'{lost} of the {expected} messages of the used topics could not be '
+                     f'read (damaged bag){why}')
     rejected = {s: a.rejected for s, a in sorted(ev.aligners.items()) if a.rejected}
     if ev.counts['undecodable']:
         notes.append(f'{ev.counts["undecodable"]} messages could not be deserialised '
@@ -745,7 +751,8 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
     gaps = ev.gaps.report()
     if gaps['lost']:
         notes.append(describe_gaps(gaps['lost'], gaps['gaps'], gaps['interpolated_s']))
-    report = dict(bag=str(bag), messages_read=read, notes=notes, missing_topics=missing,
+    report = dict(bag=str(bag), messages_read=read, messages_lost=lost, notes=notes,
+                  missing_topics=missing,
                   start_time=None if start_ns is None else start_ns * 1e-9,
                   rejected_inputs=rejected, **ev.counts, samples_missing=gaps['lost'],
                   speed_gaps=gaps['gaps'], interpolated_s=gaps['interpolated_s'])
@@ -777,8 +784,9 @@ def _stream(reader, used, tmap, ev, chunk_messages, bar):
     n = 0
     pending = 0
     t_last = None
+    ev.loss = bag_io.ReadLoss()
     if conns:
-        for conn, t, raw in bag_io.iter_messages(reader, conns, reader.paths[0]):
+        for conn, t, raw in bag_io.iter_messages(reader, conns, reader.paths[0], ev.loss):
             if pending >= chunk_messages and t != t_last:
                 _flush(reader, used, tmap, ev, buffers)
                 if bar is not None:
