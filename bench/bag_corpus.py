@@ -65,10 +65,17 @@ EXPLAINED = {
                       'encoding): left out with a note; the rest of the bag is read',
     'refused': 'a bag the reader cannot use (ROS 1 encoded mcap, a directory without its '
                'storage files): one error line',
-    'damaged_read': 'damaged copy: read up to the damage, the lost messages counted in a note',
+    'damaged_read': 'damaged copy: the intact records read, the lost messages counted '
+                    '(bag_report.messages_lost) and named in a note',
+    'damaged_harmless': 'damaged copy whose damage lies in bytes the estimator does not use '
+                        '(an index, an unused topic, padding): the same result as the intact '
+                        'bag',
     'damaged_refused': 'damaged copy: refused with one error line',
     'value_ulp': 'Imu slope: the decoder takes -asin(2(wy - zx)) with numpy, the reference '
                  'with math.asin: equal to 1 unit in the last place',
+    'damaged_undetected': 'a flipped byte inside a message of a sqlite3 file, or of a zstd '
+                          'frame without a content checksum: read as another value (the '
+                          'formats carry no checksum there; MCAP chunk CRCs are checked)',
     'no_speed': 'bag without a speed topic the estimator reads: one error line naming what '
                 'the bag has',
 }
@@ -710,7 +717,7 @@ def _listing(path):
                   for p in base.rglob('*'))
 
 
-def check_evaluate(tally, where, path, scratch, damaged=False):
+def check_evaluate(tally, where, path, scratch, damaged=False, intact=None):
     """Evaluate one bag: a result without NaN totals, or one error line with exit 2."""
     before = _listing(path)
     try:
@@ -723,19 +730,52 @@ def check_evaluate(tally, where, path, scratch, damaged=False):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     if code == 0:
         doc = json.loads(out)
-        summary = doc.get('summary', doc)
-        bad = [k for k, v in summary.items() if isinstance(v, float) and not math.isfinite(v)]
+        bad = [k for k, v in doc.items() if isinstance(v, float) and not math.isfinite(v)]
         if bad:
             tally.error('nan_total', f'{where}: {bad[:4]}')
+        rep = doc['bag_report']
+        if damaged:
+            told = any('damaged' in n for n in rep['notes']) or rep['undecodable']
+            same = intact is not None and doc['distance_m'] == intact['distance_m'] and \
+                doc['battery_energy_j'] == intact['battery_energy_j']
+            kind = 'damaged_read' if told else (
+                'damaged_harmless' if same else 'damaged_undetected')
+            tally.outcomes.append((where, kind, rep['samples_used'], rep['messages_lost']))
+            if told:
+                tally.diff('damaged_read', f'{where}: {rep["samples_used"]} samples, '
+                           f'{rep["messages_lost"]} messages lost, {rep["undecodable"]} '
+                           f'undecodable')
+            elif same:
+                tally.diff('damaged_harmless', f'{where}: same result as the intact bag')
+            else:
+                tally.diff('damaged_undetected', f'{where}: result differs from the intact '
+                           f'bag without a note ({doc["distance_m"]:.6g} m against '
+                           f'{intact and intact["distance_m"]:.6g} m)')
         return doc
     if code == 2 and len([ln for ln in lines if 'error' in ln.lower()]) == 1 \
             and 'Traceback' not in err:
         kind = 'no_speed' if 'no speed topic' in err else (
             'damaged_refused' if damaged else 'refused')
+        if damaged:
+            tally.outcomes.append((where, kind, 0, None))
         tally.diff(kind, f'{where}: {lines[-1][:200]}')
         return None
     tally.error(f'evaluate exit {code}', f'{where}: {err.strip()[:300]}')
     return None
+
+
+def expected_distance(path):
+    """Distance [m] of the written speed series: the trapezoid over its 0.1 s steps.
+
+    Independent of the estimator: every bag's speed samples are :func:`_profile`'s, 0.1 s
+    apart (header stamps or bag times alike); a bag without speed has None. The estimator
+    sees the stamps as double seconds near 1.7e9 s (0.24 us apart), so the two agree to
+    about 1e-8 relative, checked to 1e-6.
+    """
+    if 'no_speed' in Path(path).name or 'ros1_encoding' in Path(path).name:
+        return None
+    _, speed, _, _ = _profile()
+    return float(np.sum((speed[1:] + speed[:-1]) / 2.0 * (DT_NS / 1e9)))
 
 
 # ----------------------------------------------------------------- damaged copies
@@ -847,6 +887,7 @@ def run_bags(files, scratch, cache=None, download=True):
     tally.EXPLAINED = EXPLAINED
     bags = build_corpus(cache, download)
     tally.reports = {}
+    tally.outcomes = []
     scratch = Path(scratch) / 'bags'
     scratch.mkdir(parents=True, exist_ok=True)
     for path in bags:
@@ -871,15 +912,19 @@ def run_bags(files, scratch, cache=None, download=True):
             compare(tally, where, ref, ours, notes)
         doc = check_evaluate(tally, where, path, scratch)
         if doc is not None:
-            rep = doc.get('bag_report', {})
-            tally.reports[where] = dict(
-                distance_km=doc.get('summary', doc).get('distance_km'),
-                samples=rep.get('samples_used'), undecodable=rep.get('undecodable'))
+            rep = doc['bag_report']
+            want = expected_distance(path)
+            if want is not None and abs(doc['distance_m'] - want) > 1e-6 * want:
+                tally.diff('distance', f'{where}: {doc["distance_m"]!r} m, trapezoid of the '
+                           f'written speeds {want!r} m')
+            tally.reports[where] = dict(distance_m=doc['distance_m'],
+                                        samples=rep['samples_used'])
         if path.name.startswith(('rosbags_v9_sqlite3', 'rosbags_v9_mcap', 'mcap_ros2_zstd',
                                  'rosbags_ros1_lz4', 'rosbags_split', 'mcap_no_summary',
                                  'rosbags_v9_sqlite3_file', 'pybag')):
             for label, copy in damaged_copies(path, scratch / 'damaged'):
-                check_evaluate(tally, f'{where} ({label})', copy, scratch, damaged=True)
+                check_evaluate(tally, f'{where} ({label})', copy, scratch, damaged=True,
+                               intact=doc)
     for label, path in special_bags(scratch / 'special'):
         doc = check_evaluate(tally, label, path, scratch)
         if doc is not None:

@@ -400,8 +400,8 @@ def test_cli_outputs_and_json(tmp_path, bags):
 
 
 def test_corrupt_and_truncated_bags(tmp_path, bags):
-    # a cut sqlite3 file cannot be opened by SQLite: one line; a cut MCAP file (a recorder
-    # stopped before closing it) is read up to the cut, the lost messages counted
+    # a cut file (a recorder stopped before closing it) is read as far as it is intact, the
+    # lost messages counted: MCAP records up to the cut, SQLite rows on the pages kept
     for storage in ('sqlite3', 'mcap'):
         src = Path(bags['icev_compact', storage])
         bad = tmp_path / f'trunc_{storage}'
@@ -410,11 +410,7 @@ def test_corrupt_and_truncated_bags(tmp_path, bags):
         f.write_bytes(f.read_bytes()[:len(f.read_bytes()) // 3])
         r = _cli('evaluate', bad, '--config', 'icev_compact', '--json')
         assert 'Traceback' not in r.stderr
-        if storage == 'sqlite3':
-            assert r.returncode == 2, (storage, r.stdout, r.stderr)
-            assert 'cannot read bag' in r.stderr, r.stderr
-            continue
-        assert r.returncode == 0, r.stderr
+        assert r.returncode == 0, (storage, r.stderr)
         rep = json.loads(r.stdout)['bag_report']
         with bag_io.open_bag(src) as reader:
             total = sum(c.msgcount for c in reader.connections

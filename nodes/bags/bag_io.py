@@ -383,6 +383,123 @@ def salvage_mcap(src, dst):
             raw.close()
 
 
+def salvage_sqlite(src, dst, expected=None):
+    """Copy the readable rows of a damaged rosbag2 ``.db3`` to ``dst``: ``(rows copied,
+    rows unreadable)``, or None when not even its schema can be read.
+
+    A cut file is taken at its whole pages, with the page count of its header set to them
+    (SQLite refuses a file shorter than its header says), in a working copy next to
+    ``dst`` opened with ``writable_schema`` (an index whose root page was cut no longer
+    stops the schema from loading). Each message is then looked up by its ``id`` (1, 2, ...
+    as rosbag2 and rosbags write them): a row on a lost or damaged page costs that row;
+    the lookups go up to ``expected`` rows (metadata.yaml) or until 4096 ids in a row give
+    nothing. The other tables are copied as far as they read. The input is only read.
+    """
+    work = Path(dst).with_name(Path(dst).stem + '_work.db3')
+    import shutil
+    with open(src, 'rb') as fi, open(work, 'wb') as fo:
+        shutil.copyfileobj(fi, fo)
+    with open(work, 'r+b') as fh:
+        head = fh.read(100)
+        if len(head) < 100 or head[:16] != b'SQLite format 3\x00':
+            return None
+        page = int.from_bytes(head[16:18], 'big')
+        page = 65536 if page == 1 else page
+        pages = fh.seek(0, 2) // page
+        if pages < 2:
+            return None
+        fh.truncate(pages * page)
+        fh.seek(28)
+        fh.write(pages.to_bytes(4, 'big'))
+    con = sqlite3.connect(work)
+    out = sqlite3.connect(dst)
+    try:
+        con.execute('PRAGMA writable_schema=ON')
+        objects = con.execute("SELECT type, name, sql FROM sqlite_master WHERE sql IS NOT "
+                              "NULL AND name NOT LIKE 'sqlite_%' ORDER BY type = 'index'"
+                              ).fetchall()
+        tables = [name for kind, name, _ in objects if kind == 'table']
+        if 'messages' not in tables or 'topics' not in tables:
+            return None
+        for _, _, sql in objects:
+            out.execute(sql)
+        for table in tables:
+            if table == 'messages':
+                continue
+            try:
+                rows = con.execute(f'SELECT * FROM "{table}"').fetchall()
+            except sqlite3.DatabaseError:
+                rows = []
+            if rows:
+                marks = ', '.join('?' * len(rows[0]))
+                out.executemany(f'INSERT INTO "{table}" VALUES ({marks})', rows)
+        got, bad, misses, i, last_ok, batch = 0, 0, 0, 0, 0, []
+        look = 'SELECT id, topic_id, timestamp, data FROM messages WHERE id = ?'
+        while (i < expected) if expected else (misses < 4096):
+            i += 1
+            try:
+                row = con.execute(look, (i,)).fetchone()
+            except sqlite3.DatabaseError:
+                row, bad = None, bad + 1
+            if row is None:
+                misses += 1
+                continue
+            misses, last_ok = 0, i
+            batch.append(row)
+            got += 1
+            if len(batch) >= 10_000:
+                out.executemany('INSERT INTO messages VALUES (?, ?, ?, ?)', batch)
+                batch = []
+        if batch:
+            out.executemany('INSERT INTO messages VALUES (?, ?, ?, ?)', batch)
+        out.commit()
+        unreadable = bad if expected else max(0, bad - (i - last_ok))
+        return got, unreadable
+    except sqlite3.DatabaseError:
+        return None
+    finally:
+        con.close()
+        out.close()
+        work.unlink()
+
+
+ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
+
+
+def _zstd_decompress(data):
+    try:
+        from compression import zstd
+    except ImportError:
+        from backports import zstd
+    return zstd.decompress(data)
+
+
+def _metadata_compression(path):
+    """compression_mode of a bag directory's metadata.yaml ('none', 'file', 'message'),
+    None without a readable one."""
+    meta = Path(path) / 'metadata.yaml'
+    if not meta.is_file():
+        return None
+    try:
+        import yaml
+        info = yaml.safe_load(meta.read_text())['rosbag2_bagfile_information']
+        return str(info.get('compression_mode') or 'none').lower()
+    except Exception:  # noqa: BLE001 - a damaged metadata.yaml says nothing
+        return None
+
+
+def _first_message_is_zstd(reader):
+    """Whether the first message is a zstd frame (a CDR message starts with byte 0)."""
+    if not reader.connections:
+        return False
+    try:
+        for _, _, raw in reader.messages():
+            return bytes(raw[:4]) == ZSTD_MAGIC
+    except Exception:  # noqa: BLE001 - a damaged first message: read as it is
+        return False
+    return False
+
+
 def _metadata_counts(path):
     """Message counts per topic of a bag directory's metadata.yaml ({} when unreadable)."""
     meta = Path(path) / 'metadata.yaml'
@@ -397,14 +514,106 @@ def _metadata_counts(path):
         return {}
 
 
-def _mcap_file(path, target):
-    """The single MCAP storage file of a bag path, or None."""
-    if Path(target).is_file() and Path(target).suffix == '.mcap':
+def _single_storage(path, target):
+    """The one storage file (.mcap, .db3 or either file-compressed) of a bag path, or None."""
+    names = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
+    if Path(target).is_file() and Path(target).name.endswith(names):
         return Path(target)
     if Path(path).is_dir():
-        found = [p for p in Path(path).iterdir() if p.suffix == '.mcap' and p.is_file()]
+        found = [p for p in Path(path).iterdir() if p.name.endswith(names) and p.is_file()]
         if len(found) == 1:
             return found[0]
+    return None
+
+
+def _zstd_prefix(src, dst, step=1 << 20):
+    """Decompress as much of a zstd file as is intact into ``dst``; returns its size."""
+    try:
+        from compression import zstd
+    except ImportError:
+        from backports import zstd
+    dec = zstd.ZstdDecompressor()
+    with open(src, 'rb') as fi, open(dst, 'wb') as fo:
+        try:
+            while block := fi.read(step):
+                fo.write(dec.decompress(block))
+        except Exception:  # noqa: BLE001 - damaged from here on
+            pass
+        return fo.tell()
+
+
+def _salvage(path, target, exc):
+    """Open the intact part of a bag rosbags cannot open: ``(reader, tempdir, note)``."""
+    single = _single_storage(path, target)
+    if single is None:
+        raise BagError(describe_error(path, exc))
+    import tempfile
+    tmp = tempfile.TemporaryDirectory(prefix='vehicle_energy_salvage_')
+    why = ' '.join(str(exc).split()) or type(exc).__name__
+    name = single.name
+    try:
+        if name.endswith('.zstd'):          # rosbag2 file compression: its intact prefix
+            name = name[:-len('.zstd')]
+            inner = Path(tmp.name) / f'unpacked_{name}'
+            _zstd_prefix(single, inner)
+            single = inner
+        copy = Path(tmp.name) / name
+        if single.suffix == '.mcap':
+            kept = salvage_mcap(single, copy)
+            if kept is not None:
+                dropped, tail = kept
+                what = ([f'the last {tail} bytes are cut or unreadable'] if tail else []) + (
+                    [f'{dropped} damaged chunk(s) dropped'] if dropped else [])
+                what = ', '.join(what) or 'its summary is unreadable'
+        else:
+            meta = _metadata_counts(path)
+            kept = salvage_sqlite(single, copy, sum(meta.values()) if meta else None)
+            if kept is not None:
+                what = (f'{kept[0]} rows read, {kept[1]} on damaged or lost pages'
+                        if kept[1] else f'{kept[0]} rows read')
+        if kept is None:
+            raise BagError(describe_error(path, exc))
+        reader = _open_reader(copy)
+    except BagError:
+        tmp.cleanup()
+        raise
+    except _open_errors():
+        tmp.cleanup()
+        raise BagError(describe_error(path, exc)) from None
+    if not reader.connections:
+        reader.close()
+        tmp.cleanup()
+        raise BagError(describe_error(path, exc).replace(
+            ' (corrupt', ': no intact record in it (corrupt'))
+    reader.salvage_unreadable = kept[1] if single.suffix == '.db3' else 0
+    note = (f'{name} is damaged ({why}): {what}; the intact records are read (from a '
+            f'copy in the temporary directory)')
+    return reader, tmp, note
+
+
+def sqlite_cut(path):
+    """Why a ``.db3`` file is shorter than SQLite wrote it, or None.
+
+    SQLite fills a page that the file ends in the middle of with zeros and reads on: a
+    message on it would come back with other values, silently. A file whose size is not a
+    whole number of its pages, or smaller than the page count its header vouches for
+    (valid when the header's version-valid-for number equals its change counter), is cut.
+    """
+    try:
+        with open(path, 'rb') as fh:
+            head = fh.read(100)
+            size = fh.seek(0, 2)
+    except OSError:
+        return None
+    if len(head) < 100 or head[:16] != b'SQLite format 3\x00':
+        return None
+    page = int.from_bytes(head[16:18], 'big')
+    page = 65536 if page == 1 else page
+    if page < 512 or size % page:
+        return f'{size} bytes, not a whole number of its {page}-byte pages'
+    pages = int.from_bytes(head[28:32], 'big')
+    if head[92:96] == head[24:28] and pages * page > size:
+        return f'{size // page} of the {pages} pages its header counts'
     return None
 
 
@@ -432,42 +641,35 @@ def open_bag(path):
     expected = {}
     salvage = None
     try:
+        dbs = [target] if Path(target).is_file() else sorted(Path(target).glob('*.db3'))
+        for db in dbs:
+            if (cut := sqlite_cut(db)) is not None:
+                raise BagError(f'{Path(db).name} is cut ({cut})')
         reader = _open_reader(target)
-    except _open_errors() as exc:
-        mcap = _mcap_file(path, target)
-        if mcap is None:
-            raise BagError(describe_error(path, exc)) from None
-        import tempfile
-        salvage = tempfile.TemporaryDirectory(prefix='vehicle_energy_salvage_')
-        copy = Path(salvage.name) / mcap.name
-        try:
-            kept = salvage_mcap(mcap, copy)
-            if kept is None:
-                raise BagError(describe_error(path, exc))
-            reader = _open_reader(copy)
-        except BagError:
-            salvage.cleanup()
-            raise
-        except _open_errors():
-            salvage.cleanup()
-            raise BagError(describe_error(path, exc)) from None
-        dropped, tail = kept
-        if not reader.connections:
-            reader.close()
-            salvage.cleanup()
-            raise BagError(describe_error(path, exc).replace(
-                ' (corrupt', ': no intact record in it (corrupt'))
+    except (BagError, *_open_errors()) as exc:
+        reader, salvage, note = _salvage(path, target, exc)
+        notes.append(note)
         expected = _metadata_counts(path)
-        what = []
-        if tail:
-            what.append(f'the last {tail} bytes are cut or unreadable')
-        if dropped:
-            what.append(f'{dropped} damaged chunk(s) dropped')
-        notes.append(f'{mcap.name} is damaged ({" ".join(str(exc).split())}): '
-                     f'{", ".join(what) or "its summary is unreadable"}; the intact records '
-                     f'before and between them are read (a copy in the temporary directory)')
     reader.open_notes = notes
     reader.expected_counts = expected
+    reader.decompress_messages = False
+    for sub in reader.readers:
+        meta = getattr(sub, 'metadata', None)
+        if getattr(meta, 'compression_mode', None) == 'message':
+            # decompressed here instead of in rosbags, so that one damaged frame costs that
+            # message, not the rest of the bag
+            sub.metadata = meta._replace(compression_mode=None)
+            reader.decompress_messages = True
+    if reader.decompress_messages:
+        pass
+    elif salvage is not None or Path(target) != path or path.is_file():
+        # read without metadata.yaml, which alone says that messages are zstd-compressed
+        # one by one (rosbag2's --compression-mode message)
+        mode = _metadata_compression(path)
+        if mode == 'message' or (mode is None and _first_message_is_zstd(reader)):
+            reader.decompress_messages = True
+            notes.append('the messages are zstd frames (rosbag2 message compression): '
+                         'decompressed one by one')
     try:
         yield reader
     except BagError:
@@ -489,13 +691,18 @@ class ReadLoss:
     def __init__(self):
         """Nothing lost yet."""
         self.read = 0
+        self.skipped = 0
         self.error = None
 
 
 def expected_counts(reader, connections):
     """Messages the bag says the connections hold: metadata.yaml's counts when a damaged
-    file had to be salvaged, else the storage's own (summary or database) counts."""
+    file had to be salvaged, else the storage's own (summary or database) counts, plus the
+    unreadable rows of a salvaged .db3 without metadata.yaml (their topic is unknown, so
+    they are counted as lost from the used topics: an upper bound)."""
     meta = getattr(reader, 'expected_counts', None) or {}
+    if not meta:            # rows of a salvaged .db3 whose topic cannot be known
+        return sum(c.msgcount for c in connections) + getattr(reader, 'salvage_unreadable', 0)
     return sum(meta.get(c.topic, c.msgcount) for c in connections)
 
 
@@ -506,11 +713,22 @@ def iter_messages(reader, connections=(), path='', loss=None):
     value errors); only the iteration itself is wrapped, so errors of the caller's loop body
     stay what they are (a generator never sees them). With a :class:`ReadLoss` ``loss``, a
     failure after at least one message ends the iteration instead: ``loss.read`` messages
-    were delivered and ``loss.error`` says why the rest could not be read.
+    were delivered and ``loss.error`` says why the rest could not be read. Messages of a bag
+    read without its metadata.yaml whose payloads are zstd frames (``reader
+    .decompress_messages``) are decompressed; one that does not decompress is skipped and
+    counted in ``loss.skipped``.
     """
     n = 0
+    unpack = getattr(reader, 'decompress_messages', False)
     try:
         for item in reader.messages(connections=connections):
+            if unpack:
+                try:
+                    item = (item[0], item[1], _zstd_decompress(item[2]))
+                except Exception:  # noqa: BLE001 - one damaged frame costs that message
+                    if loss is not None:
+                        loss.skipped += 1
+                    continue
             n += 1
             yield item
     except MemoryError:

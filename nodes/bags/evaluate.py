@@ -728,6 +728,9 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
             if bar is not None:
                 bar.close()
         expected = bag_io.expected_counts(reader, [c for c, _, _ in used.values()])
+    if not ev.counts['speed_samples'] and expected > read:
+        raise BagError(f'{bag}: damaged: no speed message could be read ({read} of the '
+                       f'{expected} messages of the used topics read)')
     summary = ev.summary()
     if decim is not None and decim.seen:
         # drawn while the table and bag threads may still be writing their last chunks
@@ -740,6 +743,8 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
     lost = max(0, expected - read)
     if ev.loss.error is not None or lost:
         why = f': {ev.loss.error}' if ev.loss.error is not None else ''
+        if ev.loss.skipped:
+            why += f' ({ev.loss.skipped} zstd frames do not decompress)'
         notes.append(f'{lost} of the {expected} messages of the used topics could not be '
                      f'read (damaged bag){why}')
     rejected = {s: a.rejected for s, a in sorted(ev.aligners.items()) if a.rejected}
