@@ -652,13 +652,17 @@ def open_bag(path):
         expected = _metadata_counts(path)
     reader.open_notes = notes
     reader.expected_counts = expected
+    reader.bag_path, reader.bag_target = path, target
+    reader.salvaged = salvage is not None
+    reader.salvage_dirs = []           # copies salvaged while reading (iter_messages)
     reader.decompress_messages = False
     for sub in reader.readers:
-        meta = getattr(sub, 'metadata', None)
+        holder = getattr(sub, 'storage', sub)       # rosbag2.Reader wraps a DirectoryReader
+        meta = getattr(holder, 'metadata', None)
         if getattr(meta, 'compression_mode', None) == 'message':
             # decompressed here instead of in rosbags, so that one damaged frame costs that
             # message, not the rest of the bag
-            sub.metadata = meta._replace(compression_mode=None)
+            holder.metadata = meta._replace(compression_mode=None)
             reader.decompress_messages = True
     if reader.decompress_messages:
         pass
@@ -683,6 +687,12 @@ def open_bag(path):
             pass
         if salvage is not None:
             salvage.cleanup()
+        for sub, tmp in reader.salvage_dirs:
+            try:
+                sub.close()
+            except Exception:  # noqa: BLE001 - as above
+                pass
+            tmp.cleanup()
 
 
 class ReadLoss:
@@ -693,6 +703,7 @@ class ReadLoss:
         self.read = 0
         self.skipped = 0
         self.error = None
+        self.salvaged = None
 
 
 def expected_counts(reader, connections):
@@ -706,37 +717,90 @@ def expected_counts(reader, connections):
     return sum(meta.get(c.topic, c.msgcount) for c in connections)
 
 
+def _unpacked(reader, items, loss):
+    """Messages of ``items``, zstd frames decompressed when ``reader.decompress_messages``."""
+    unpack = getattr(reader, 'decompress_messages', False)
+    for item in items:
+        if unpack:
+            try:
+                item = (item[0], item[1], _zstd_decompress(item[2]))
+            except Exception:  # noqa: BLE001 - one damaged frame costs that message
+                if loss is not None:
+                    loss.skipped += 1
+                continue
+        yield item
+
+
+def _resume_salvaged(reader, connections, t_last, k_last, exc, loss):
+    """The messages after ``t_last`` (``k_last`` of that stamp already given) from a salvaged
+    copy of the bag, or None when it cannot be salvaged (see :func:`_salvage`)."""
+    if getattr(reader, 'salvaged', True):
+        return None
+    try:
+        sub, tmp, note = _salvage(reader.bag_path, reader.bag_target, exc)
+    except BagError:
+        return None
+    reader.salvage_dirs.append((sub, tmp))
+    sub.decompress_messages = reader.decompress_messages
+    loss.salvaged = note
+    want = {(c.topic, c.msgtype): c for c in (connections or reader.connections)}
+    conns = [c for c in sub.connections if (c.topic, c.msgtype) in want]
+
+    def rest():
+        skip = k_last
+        if not conns:
+            return
+        for c, t, raw in _unpacked(sub, sub.messages(connections=conns, start=t_last), loss):
+            if t == t_last and skip:
+                skip -= 1
+                continue
+            yield want[(c.topic, c.msgtype)], t, raw
+    return rest()
+
+
 def iter_messages(reader, connections=(), path='', loss=None):
     """``reader.messages(connections)`` with any low-level failure turned into BagError.
 
     Truncated files fail in many ways inside the storage readers (struct, zstd, apsw, EOF,
     value errors); only the iteration itself is wrapped, so errors of the caller's loop body
-    stay what they are (a generator never sees them). With a :class:`ReadLoss` ``loss``, a
-    failure after at least one message ends the iteration instead: ``loss.read`` messages
-    were delivered and ``loss.error`` says why the rest could not be read. Messages of a bag
-    read without its metadata.yaml whose payloads are zstd frames (``reader
-    .decompress_messages``) are decompressed; one that does not decompress is skipped and
-    counted in ``loss.skipped``.
+    stay what they are (a generator never sees them). With a :class:`ReadLoss` ``loss`` a
+    failure does not end the bag: a single ``.db3``/``.mcap`` storage file is salvaged
+    (:func:`salvage_sqlite`, :func:`salvage_mcap`: a damaged page or chunk costs the
+    messages on it) and read on after the last message given (same stamp: the ones not yet
+    given); otherwise the iteration ends. ``loss.read`` counts the messages given,
+    ``loss.error`` says what failed, ``loss.salvaged`` how the rest was read. zstd-framed
+    messages (``reader.decompress_messages``: rosbag2 message compression) are
+    decompressed; one that does not decompress is skipped and counted in ``loss.skipped``.
     """
-    n = 0
-    unpack = getattr(reader, 'decompress_messages', False)
+    n, t_last, k_last = 0, None, 0
     try:
-        for item in reader.messages(connections=connections):
-            if unpack:
-                try:
-                    item = (item[0], item[1], _zstd_decompress(item[2]))
-                except Exception:  # noqa: BLE001 - one damaged frame costs that message
-                    if loss is not None:
-                        loss.skipped += 1
-                    continue
+        for item in _unpacked(reader, reader.messages(connections=connections), loss):
             n += 1
+            if item[1] == t_last:
+                k_last += 1
+            else:
+                t_last, k_last = item[1], 1
             yield item
     except MemoryError:
         raise
     except Exception as exc:  # noqa: BLE001 - every storage failure is a damaged bag
-        if loss is None or n == 0:
-            raise BagError(describe_error(path or 'bag', exc)) from None
-        loss.read, loss.error = n, describe_error(path or 'bag', exc)
+        error = describe_error(path or 'bag', exc)
+        if loss is None:
+            raise BagError(error) from None
+        rest = _resume_salvaged(reader, connections, t_last, k_last, exc, loss)
+        if rest is None and n == 0:
+            raise BagError(error) from None
+        loss.error = error
+        try:
+            for item in rest or ():
+                n += 1
+                yield item
+        except MemoryError:
+            raise
+        except Exception as exc2:  # noqa: BLE001 - the salvaged copy fails too: stop here
+            loss.error += f'; then: {describe_error(path or "bag", exc2)}'
+    if loss is not None:
+        loss.read = n
 
 
 def decode_float64(raws, store=None):

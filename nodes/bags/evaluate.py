@@ -741,6 +741,8 @@ def evaluate_bag(bag, powertrain, topic_map=None, *, out_dir=None, chunk_message
         if hasattr(sink, 'close'):
             files.update(sink.close())
     lost = max(0, expected - read)
+    if ev.loss.salvaged:
+        notes.append(ev.loss.salvaged)
     if ev.loss.error is not None or lost:
         why = f': {ev.loss.error}' if ev.loss.error is not None else ''
         if ev.loss.skipped:
