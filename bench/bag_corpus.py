@@ -586,7 +586,7 @@ def raw_read(path):
         from rosbags.rosbag2 import Reader
     out = {}
     with Reader(path) as reader:
-        store = get_typestore(Stores.ROS2_JAZZY)
+        store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)
         types = {}
         for c in reader.connections:
             text = c.msgdef.data if ros1 else c.msgdef.data
@@ -631,7 +631,8 @@ def ours_read(path):
         notes = bag_io.open_notes(reader)
         for c in reader.connections:
             out.setdefault(c.topic, dict(type=c.msgtype, t=[], raws=[]))
-        for c, t, raw in (bag_io.iter_messages(reader, reader.connections, path)
+        loss = bag_io.ReadLoss()        # as evaluate reads: past damage, counted
+        for c, t, raw in (bag_io.iter_messages(reader, reader.connections, path, loss)
                           if reader.connections else ()):
             out[c.topic]['t'].append(t)
             out[c.topic]['raws'].append(raw)
@@ -881,10 +882,11 @@ def special_bags(scratch):
 
 def run_bags(files, scratch, cache=None, download=True):
     """Section ``bags``: the written corpus against rosbags, evaluate, damaged copies."""
+    from bench import reader_corpus
     from bench.reader_corpus import default_cache, Tally
+    reader_corpus.EXPLAINED.update(EXPLAINED)      # the kinds Tally.unexplained() accepts
     cache = Path(cache or default_cache())
     tally = Tally('bags')
-    tally.EXPLAINED = EXPLAINED
     bags = build_corpus(cache, download)
     tally.reports = {}
     tally.outcomes = []
@@ -898,6 +900,8 @@ def run_bags(files, scratch, cache=None, download=True):
         except Exception as exc:  # noqa: BLE001 - rosbags cannot read it either
             ref = None
             ref_error = f'{type(exc).__name__}: {exc}'
+            if 'ros1_encoding' not in where:    # the one bag rosbags' Reader refuses
+                tally.error('reference failed', f'{where}: {ref_error}'[:300])
         try:
             ours, notes = ours_read(path)
         except Exception as exc:  # noqa: BLE001

@@ -21,12 +21,15 @@ files are extracted there and read:
   (count, speed, power), plus cut copies.
 * **gpx**: gpxpy's test files against gpxpy (imported from its sdist): timed track points,
   latitude, longitude, elevation, time and GPX 1.0 speed; plus cut copies.
+* **bags**: rosbags written by the writers of rosbags, mcap, mcap-ros2-support and pybag-sdk
+  (no registry package ships a recorded bag), read by ours against a raw rosbags loop, then
+  evaluated, with damaged copies: see ``bench/bag_corpus.py`` and docs/bags.md.
 
 Differences of a kind listed in :data:`EXPLAINED` are deliberate and documented (docs/can.md,
 "Third-party files"); any other difference, and any exception other than the one-line errors
 of the readers, is unexplained and makes the exit status 1.
 
-    python bench/reader_corpus.py [--only can,dbc,fit,gpx] [--cache DIR] [--offline] [--json]
+    python bench/reader_corpus.py [--only can,dbc,fit,gpx,bags] [--cache DIR] [--offline] [--json]
 """
 import argparse
 from collections import Counter
@@ -774,7 +777,16 @@ def run_gpx(files, scratch):
 
 # ----------------------------------------------------------------- main
 
-SECTIONS = {'can': run_can, 'dbc': run_dbc, 'fit': run_fit, 'gpx': run_gpx}
+# ----------------------------------------------------------------- bags
+
+def run_bags(files, scratch, cache=None, download=True):
+    """Section ``bags``: bags of third-party writers and damaged copies (bag_corpus.py)."""
+    from bench import bag_corpus
+    EXPLAINED.update(bag_corpus.EXPLAINED)
+    return bag_corpus.run_bags(files, scratch, cache, download)
+
+
+SECTIONS = {'can': run_can, 'dbc': run_dbc, 'fit': run_fit, 'gpx': run_gpx, 'bags': run_bags}
 
 
 def run(sections, cache=None, download=True):
@@ -787,7 +799,12 @@ def run(sections, cache=None, download=True):
         for name in sections:
             t0 = time.perf_counter()
             fn = SECTIONS[name]
-            tally = fn(files[name]) if name == 'dbc' else fn(files[name], scratch)
+            if name == 'dbc':
+                tally = fn(files[name])
+            elif name == 'bags':
+                tally = fn(files[name], scratch, cache, download)
+            else:
+                tally = fn(files[name], scratch)
             tally.seconds = time.perf_counter() - t0
             tallies.append(tally)
     return tallies
@@ -809,8 +826,8 @@ def table(tallies):
 def main(argv=None):
     """Command line: run, print the table (or JSON), exit 1 on an unexplained difference."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--only', default='can,dbc,fit,gpx',
-                    help='comma-separated sections (can, dbc, fit, gpx)')
+    ap.add_argument('--only', default='can,dbc,fit,gpx,bags',
+                    help='comma-separated sections (can, dbc, fit, gpx, bags)')
     ap.add_argument('--cache', default=None, help='cache directory (default: %(default)s)')
     ap.add_argument('--offline', action='store_true', help='do not download: use the cache')
     ap.add_argument('--json', action='store_true', help='print JSON instead of the table')

@@ -319,16 +319,19 @@ def _chunk(body):
 
 
 def _complete_records(data):
-    """Schema, Channel and Message records of a cut chunk that lie wholly in it."""
+    """Schema, Channel and Message records of a chunk's data, up to the first one that does
+    not fit (cut) or is not one of those: ``(bytes, whether all of it was walked)``."""
     out, off = [], 0
     while off + 9 <= len(data):
         end = off + 9 + int.from_bytes(data[off + 1:off + 9], 'little')
-        if end > len(data):
+        if end > len(data) or data[off] not in (0x03, 0x04, 0x05):
             break
-        if data[off] in (0x03, 0x04, 0x05):
+        if data[off] != 0x05 or end - off >= 9 + 22:     # a Message holds 22 bytes of ids
             out.append(data[off:end])
+        else:
+            break
         off = end
-    return b''.join(out)
+    return b''.join(out), off == len(data)
 
 
 def salvage_mcap(src, dst):
@@ -337,8 +340,11 @@ def salvage_mcap(src, dst):
 
     Records are length-prefixed, so the data section is walked from the start: a record
     that runs past the end of the file (a recorder stopped before closing it) ends the
-    walk, a Chunk that does not decompress to its size or CRC is dropped and the walk goes
-    on, an unknown opcode ends it. The copy gets a DataEnd record and a footer without
+    walk, keeping the complete records of the chunk it cuts; a Chunk that does not
+    decompress to its size or CRC is dropped and the walk goes on; inside a chunk the
+    records are walked too, and kept up to one that does not fit (a damaged length; chunks
+    without CRC); an unknown opcode ends the walk. Chunks dropped or kept in part are
+    counted. The copy gets a DataEnd record and a footer without
     summary, which rosbags reads by scanning. The input is only read.
     """
     import mmap
@@ -363,11 +369,14 @@ def salvage_mcap(src, dst):
                         data, whole = _chunk(raw[off + 9:min(end, size)])
                         if data is None:
                             dropped += 1
-                        elif not whole:         # the chunk the file ends in
-                            out.write(_complete_records(data))
+                            off = end
+                            continue
+                        # its records, unchunked (no index needed), up to a damaged one
+                        records, clean = _complete_records(data)
+                        out.write(records)
+                        if not whole:           # the chunk the file ends in
                             break
-                        else:                   # its records, unchunked (no index needed)
-                            out.write(data)
+                        dropped += not clean
                     elif end > size:
                         break
                     elif op in (0x01, 0x03, 0x04, 0x05):   # indexes would point nowhere
@@ -563,7 +572,8 @@ def _salvage(path, target, exc):
             if kept is not None:
                 dropped, tail = kept
                 what = ([f'the last {tail} bytes are cut or unreadable'] if tail else []) + (
-                    [f'{dropped} damaged chunk(s) dropped'] if dropped else [])
+                    [f'{dropped} damaged chunk(s) dropped or kept up to the damage']
+                    if dropped else [])
                 what = ', '.join(what) or 'its summary is unreadable'
         else:
             meta = _metadata_counts(path)

@@ -1,0 +1,41 @@
+"""The bag corpus (``bench/bag_corpus.py``) when it is cached: skipped cleanly without it.
+
+The corpus is written by the writers of mcap, mcap-ros2-support and pybag-sdk (downloaded
+sdists) and of rosbags; ``python bench/reader_corpus.py --only bags`` builds it in
+``$VEHICLE_ENERGY_CACHE/corpus/bags``. Here every bag is read by ours and by a raw rosbags
+loop (topics, counts, stamps, decoded values), evaluated (a result or one error line), and
+its damaged copies too; any difference of a kind not in ``bag_corpus.EXPLAINED`` fails.
+"""
+import os
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip('rosbags')
+
+from bench import bag_corpus as bc  # noqa: E402
+from bench import reader_corpus as rc  # noqa: E402
+
+
+def _cache():
+    cache = rc.default_cache()
+    done = Path(cache) / 'bags' / f'v{bc.CORPUS_VERSION}' / '.complete'
+    src = Path(cache) / 'bags' / 'src'
+    if not done.is_file() or not all((src / r).is_dir() for _, roots in
+                                     bc.BAG_PACKAGES.values() for r in roots):
+        pytest.skip(f'bag corpus not cached in {cache} (python bench/reader_corpus.py '
+                    '--only bags)')
+    return cache
+
+
+@pytest.mark.skipif(os.environ.get('VEHICLE_ENERGY_NO_CORPUS') == '1', reason='disabled')
+def test_bag_corpus_has_no_unexplained_difference(tmp_path):
+    cache = _cache()
+    tally = bc.run_bags([], tmp_path, cache=cache, download=False)
+    bad = [f'{k}: {w}' for k, w in tally.examples
+           if k not in bc.EXPLAINED and k not in rc.EXPLAINED]
+    assert not bad and not tally.errors, bad[:10]
+    assert tally.files >= 30 and tally.equal > 0.8 * tally.items
+    assert tally.kinds['damaged_read'] > 40     # damaged copies read, their losses counted
+    # every bag the estimator can use gave the trapezoid distance of the written speeds
+    assert not tally.kinds['distance'] and len(tally.reports) >= 30
