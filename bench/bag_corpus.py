@@ -26,13 +26,10 @@ estimator reads. Then ``vehicle-energy evaluate`` runs on it, and on damaged cop
 (:func:`damaged_copies`): it must give a result or one error line (exit 2), never a traceback,
 never a NaN total, never a file written next to the input.
 """
-from collections import Counter
 import contextlib
-import hashlib
 import io
 import json
 import math
-import os
 from pathlib import Path
 import shutil
 import sqlite3
@@ -536,7 +533,8 @@ def corpus_recipes():
         tmp.unlink()
         return p
     r['mcap_no_summary.mcap'] = no_summary
-    r['mcap_schemaless_channel.mcap'] = lambda p: write_mcap_raw(p, s_ts, no_schema=('/acme/wheel',))
+    r['mcap_schemaless_channel.mcap'] = lambda p: write_mcap_raw(
+        p, s_ts, no_schema=('/acme/wheel',))
     r['mcap_ros1_encoding.mcap'] = lambda p: write_mcap_raw(
         p, _series('float64', 'float64', ()), ros1=True)
     r['pybag_ros2.mcap'] = lambda p: write_pybag(p, _series('twist_stamped', 'float64',
@@ -880,8 +878,21 @@ def special_bags(scratch):
 
 # ----------------------------------------------------------------- section
 
-def run_bags(files, scratch, cache=None, download=True):
-    """Section ``bags``: the written corpus against rosbags, evaluate, damaged copies."""
+#: the bags of which damaged copies are made (every storage, compression and writer)
+DAMAGED = ('rosbags_v9_sqlite3', 'rosbags_v9_sqlite3_file_zstd',
+           'rosbags_v9_sqlite3_message_zstd', 'rosbags_v9_mcap', 'rosbags_v9_mcap_file_zstd',
+           'rosbags_v9_mcap_message_zstd', 'rosbags_v9_mcap_odometry',
+           'rosbags_v9_sqlite3_float64', 'rosbags_split_sqlite3', 'rosbags_ros1_lz4.bag',
+           'mcap_ros2_zstd.mcap', 'mcap_no_summary.mcap', 'pybag_ros2.mcap',
+           'pybag_ros1_bz2.bag')
+
+
+def run_bags(files, scratch, cache=None, download=True, damage=DAMAGED):
+    """Section ``bags``: the written corpus against rosbags, evaluate, damaged copies.
+
+    ``damage`` names the bags of which damaged copies are evaluated (default
+    :data:`DAMAGED`).
+    """
     from bench import reader_corpus
     from bench.reader_corpus import default_cache, Tally
     reader_corpus.EXPLAINED.update(EXPLAINED)      # the kinds Tally.unexplained() accepts
@@ -923,9 +934,7 @@ def run_bags(files, scratch, cache=None, download=True):
                            f'written speeds {want!r} m')
             tally.reports[where] = dict(distance_m=doc['distance_m'],
                                         samples=rep['samples_used'])
-        if path.name.startswith(('rosbags_v9_sqlite3', 'rosbags_v9_mcap', 'mcap_ros2_zstd',
-                                 'rosbags_ros1_lz4', 'rosbags_split', 'mcap_no_summary',
-                                 'rosbags_v9_sqlite3_file', 'pybag')):
+        if path.name in damage:
             for label, copy in damaged_copies(path, scratch / 'damaged'):
                 check_evaluate(tally, f'{where} ({label})', copy, scratch, damaged=True,
                                intact=doc)

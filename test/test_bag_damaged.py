@@ -258,3 +258,16 @@ def test_nothing_written_beside_a_salvaged_bag(tmp_path):
     assert sorted(p.name for p in path.iterdir()) == sorted(
         p.name for p in (tmp_path / 'copy').iterdir())
     assert Path(tmp_path / 'copy').exists()
+
+
+@pytest.mark.parametrize('damage', ['cut', 'empty'])
+def test_split_bag_with_a_damaged_file_reads_the_others(tmp_path, damage):
+    path = bc.write_split(tmp_path / 'split', bc._series('float64', 'float64', ()))
+    first = sorted(path.glob('*.db3'))[0]
+    first.write_bytes(first.read_bytes()[:first.stat().st_size * 4 // 10]
+                      if damage == 'cut' else b'')
+    code, doc, err = _evaluate(path)
+    assert code == 0, err
+    rep = _lost_ok(doc, 2 * N)
+    assert N // 2 <= rep['samples_used'] < N            # the intact second file, at least
+    assert any('storage files read record by record' in n for n in rep['notes'])

@@ -31,11 +31,13 @@ def _cache():
 @pytest.mark.skipif(os.environ.get('VEHICLE_ENERGY_NO_CORPUS') == '1', reason='disabled')
 def test_bag_corpus_has_no_unexplained_difference(tmp_path):
     cache = _cache()
-    tally = bc.run_bags([], tmp_path, cache=cache, download=False)
+    # damaged copies of three bags here (the benchmark damages 14): a few seconds
+    tally = bc.run_bags([], tmp_path, cache=cache, download=False,
+                        damage=('rosbags_v9_mcap', 'rosbags_split_sqlite3', 'pybag_ros2.mcap'))
     bad = [f'{k}: {w}' for k, w in tally.examples
            if k not in bc.EXPLAINED and k not in rc.EXPLAINED]
     assert not bad and not tally.errors, bad[:10]
     assert tally.files >= 30 and tally.equal > 0.8 * tally.items
-    assert tally.kinds['damaged_read'] > 40     # damaged copies read, their losses counted
+    assert tally.kinds['damaged_read'] >= 15    # damaged copies read, their losses counted
     # every bag the estimator can use gave the trapezoid distance of the written speeds
     assert not tally.kinds['distance'] and len(tally.reports) >= 30

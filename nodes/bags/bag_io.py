@@ -298,8 +298,11 @@ def _decompress_prefix(comp, data):
 
 
 def _chunk(body):
-    """An MCAP Chunk record body: ``(records, complete)``; records of a cut chunk are the
-    part that decompresses, those of a chunk failing its size or CRC check are None."""
+    """Decompress an MCAP Chunk record body: ``(records, complete)``.
+
+    The records of a cut chunk are the part that decompresses; those of a chunk failing its
+    size or CRC check are None.
+    """
     import zlib
     try:
         size = int.from_bytes(body[16:24], 'little')
@@ -319,8 +322,11 @@ def _chunk(body):
 
 
 def _complete_records(data):
-    """Schema, Channel and Message records of a chunk's data, up to the first one that does
-    not fit (cut) or is not one of those: ``(bytes, whether all of it was walked)``."""
+    """Keep the Schema, Channel and Message records of a chunk's data.
+
+    Up to the first one that does not fit (cut) or is not one of those: ``(bytes, whether
+    all of it was walked)``.
+    """
     out, off = [], 0
     while off + 9 <= len(data):
         end = off + 9 + int.from_bytes(data[off + 1:off + 9], 'little')
@@ -335,8 +341,10 @@ def _complete_records(data):
 
 
 def salvage_mcap(src, dst):
-    """Copy the intact records of a damaged MCAP file to ``dst``: ``(count of chunks dropped,
-    bytes cut at the end)``, or None when not even the header is intact.
+    """Copy the intact records of a damaged MCAP file to ``dst``.
+
+    Returns ``(count of chunks dropped, bytes cut at the end)``, or None when not even the
+    header is intact.
 
     Records are length-prefixed, so the data section is walked from the start: a record
     that runs past the end of the file (a recorder stopped before closing it) ends the
@@ -393,8 +401,9 @@ def salvage_mcap(src, dst):
 
 
 def salvage_sqlite(src, dst, expected=None):
-    """Copy the readable rows of a damaged rosbag2 ``.db3`` to ``dst``: ``(rows copied,
-    rows unreadable)``, or None when not even its schema can be read.
+    """Copy the readable rows of a damaged rosbag2 ``.db3`` to ``dst``.
+
+    Returns ``(rows copied, rows unreadable)``, or None when not even its schema can be read.
 
     A cut file is taken at its whole pages, with the page count of its header set to them
     (SQLite refuses a file shorter than its header says), in a working copy next to
@@ -484,8 +493,10 @@ def _zstd_decompress(data):
 
 
 def _metadata_compression(path):
-    """compression_mode of a bag directory's metadata.yaml ('none', 'file', 'message'),
-    None without a readable one."""
+    """Return the compression_mode of a bag directory's metadata.yaml.
+
+    'none', 'file' or 'message'; None without a readable metadata.yaml.
+    """
     meta = Path(path) / 'metadata.yaml'
     if not meta.is_file():
         return None
@@ -551,11 +562,70 @@ def _zstd_prefix(src, dst, step=1 << 20):
         return fo.tell()
 
 
+def _salvage_split(path, exc):
+    """:func:`_salvage` of a bag split in several uncompressed storage files.
+
+    Every storage file is salvaged into a directory in the temporary directory, with the
+    bag's metadata.yaml beside them (a file that cannot be salvaged at all is left out, as a
+    missing one), and that directory is read.
+    """
+    path = Path(path)
+    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix in ('.db3', '.mcap')
+                   ) if path.is_dir() else []
+    if not (path / 'metadata.yaml').is_file() or len(files) < 2 or any(
+            p.name.endswith('.zstd') for p in path.iterdir()):
+        raise BagError(describe_error(path, exc))
+    import shutil
+    import tempfile
+    tmp = tempfile.TemporaryDirectory(prefix='vehicle_energy_salvage_')
+    work = Path(tmp.name) / path.name
+    work.mkdir()
+    shutil.copyfile(path / 'metadata.yaml', work / 'metadata.yaml')
+    total = sum(_metadata_counts(path).values())
+    lost, unreadable = [], 0
+    for f in files:
+        if f.suffix == '.db3':
+            kept = salvage_sqlite(f, work / f.name, total or None)
+            unreadable += kept[1] if kept else 0
+        else:
+            kept = salvage_mcap(f, work / f.name)
+        if kept is None:
+            (work / f.name).unlink(missing_ok=True)
+            lost.append(f.name)
+    if lost and len(lost) < len(files):       # the metadata of the files that are left
+        try:
+            import yaml
+            doc = yaml.safe_load((path / 'metadata.yaml').read_text())
+            info = doc['rosbag2_bagfile_information']
+            info['relative_file_paths'] = [p for p in info['relative_file_paths']
+                                           if Path(p).name not in lost]
+            info['files'] = [x for x in info.get('files') or []
+                             if Path(x['path']).name not in lost]
+            (work / 'metadata.yaml').write_text(yaml.safe_dump(doc, sort_keys=False))
+        except Exception:  # noqa: BLE001 - an unreadable metadata.yaml: opening fails below
+            pass
+    try:
+        reader = _open_reader(work)
+    except _open_errors():
+        tmp.cleanup()
+        raise BagError(describe_error(path, exc)) from None
+    if not reader.connections:
+        reader.close()
+        tmp.cleanup()
+        raise BagError(describe_error(path, exc))
+    reader.salvage_unreadable = 0
+    why = ' '.join(str(exc).split()) or type(exc).__name__
+    gone = f'; nothing of {", ".join(lost)} could be read' if lost else ''
+    note = (f'{path.name} is damaged ({why}): its {len(files)} storage files read record by '
+            f'record (from copies in the temporary directory){gone}')
+    return reader, tmp, note
+
+
 def _salvage(path, target, exc):
     """Open the intact part of a bag rosbags cannot open: ``(reader, tempdir, note)``."""
     single = _single_storage(path, target)
     if single is None:
-        raise BagError(describe_error(path, exc))
+        return _salvage_split(path, exc)
     import tempfile
     tmp = tempfile.TemporaryDirectory(prefix='vehicle_energy_salvage_')
     why = ' '.join(str(exc).split()) or type(exc).__name__
@@ -717,10 +787,13 @@ class ReadLoss:
 
 
 def expected_counts(reader, connections):
-    """Messages the bag says the connections hold: metadata.yaml's counts when a damaged
-    file had to be salvaged, else the storage's own (summary or database) counts, plus the
-    unreadable rows of a salvaged .db3 without metadata.yaml (their topic is unknown, so
-    they are counted as lost from the used topics: an upper bound)."""
+    """Count the messages the bag says the connections hold.
+
+    metadata.yaml's counts when a damaged file had to be salvaged, else the storage's own
+    (summary or database) counts, plus the unreadable rows of a salvaged .db3 without
+    metadata.yaml (their topic is unknown, so they are counted as lost from the used
+    topics: an upper bound).
+    """
     meta = getattr(reader, 'expected_counts', None) or {}
     if not meta:            # rows of a salvaged .db3 whose topic cannot be known
         return sum(c.msgcount for c in connections) + getattr(reader, 'salvage_unreadable', 0)
@@ -742,8 +815,11 @@ def _unpacked(reader, items, loss):
 
 
 def _resume_salvaged(reader, connections, t_last, k_last, exc, loss):
-    """The messages after ``t_last`` (``k_last`` of that stamp already given) from a salvaged
-    copy of the bag, or None when it cannot be salvaged (see :func:`_salvage`)."""
+    """Read on from a salvaged copy of the bag after the last message given.
+
+    The messages after ``t_last`` (``k_last`` of that stamp already given), or None when
+    the bag cannot be salvaged (see :func:`_salvage`).
+    """
     if getattr(reader, 'salvaged', True):
         return None
     try:
