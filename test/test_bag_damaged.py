@@ -271,3 +271,19 @@ def test_split_bag_with_a_damaged_file_reads_the_others(tmp_path, damage):
     rep = _lost_ok(doc, 2 * N)
     assert N // 2 <= rep['samples_used'] < N            # the intact second file, at least
     assert any('storage files read record by record' in n for n in rep['notes'])
+
+
+def test_cut_ros1_bag_read_to_the_cut(tmp_path):
+    # uncompressed chunks: a compressed chunk that is cut gives nothing (bz2 and lz4 decode
+    # whole blocks, larger than the chunk of this bag)
+    t_ns, speed, _, _ = bc._profile()
+    path = bc.write_rosbags1(tmp_path / 'cut.bag', bc._series('float64', 'float64', ()))
+    raw = path.read_bytes()
+    path.write_bytes(raw[:int(len(raw) * 0.35)])       # the index at the end is gone
+    code, doc, err = _evaluate(path)
+    assert code == 0, err
+    rep = doc['bag_report']
+    assert 0 < rep['samples_used'] < N
+    assert any('cut.bag is damaged' in n for n in rep['notes']), rep['notes']
+    k = rep['samples_used']
+    assert doc['distance_m'] == pytest.approx(_distance(t_ns[:k], speed[:k]), rel=1e-6)

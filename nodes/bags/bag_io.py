@@ -520,6 +520,151 @@ def _first_message_is_zstd(reader):
     return False
 
 
+ROS1_MAGIC = b'#ROSBAG V2.0\n'
+
+
+def _ros1_fields(blob):
+    """The ``name=value`` fields of a ROS 1 record header (ValueError when malformed)."""
+    out, p = {}, 0
+    while p + 4 <= len(blob):
+        n = int.from_bytes(blob[p:p + 4], 'little')
+        p += 4
+        if p + n > len(blob):
+            raise ValueError('header field past the header')
+        name, sep, value = bytes(blob[p:p + n]).partition(b'=')
+        if not sep:
+            raise ValueError('header field without =')
+        out[name.decode('latin-1')] = value
+        p += n
+    if p != len(blob):
+        raise ValueError('header cut')
+    return out
+
+
+def _ros1_walk(data, off=0):
+    """``(fields, data, complete)`` of the records of ROS 1 bag bytes from ``off``.
+
+    Stops at the first record whose header does not fit or parse; the last record may have
+    its data cut (``complete`` False).
+    """
+    size = len(data)
+    while off + 4 <= size:
+        hl = int.from_bytes(data[off:off + 4], 'little')
+        if off + 4 + hl + 4 > size:
+            return
+        try:
+            fields = _ros1_fields(data[off + 4:off + 4 + hl])
+        except ValueError:
+            return
+        if 'op' not in fields:
+            return
+        at = off + 4 + hl
+        dl = int.from_bytes(data[at:at + 4], 'little')
+        end = at + 4 + dl
+        yield fields, data[at + 4:min(end, size)], end <= size
+        if end > size:
+            return
+        off = end
+
+
+def _ros1_chunk(fields, data, complete):
+    """The records of a ROS 1 Chunk (the part that decompresses when it is cut or damaged)."""
+    comp = fields.get('compression', b'none').decode('latin-1')
+    if comp == 'none':
+        return bytes(data), True
+    if comp == 'bz2':
+        import bz2
+        dec = bz2.BZ2Decompressor()
+    elif comp == 'lz4':
+        import lz4.frame
+        dec = lz4.frame.LZ4FrameDecompressor()
+    else:
+        return b'', False
+    out = []
+    try:
+        for a in range(0, len(data), 1 << 16):
+            out.append(dec.decompress(bytes(data[a:a + 1 << 16])))
+        ok = complete
+    except Exception:  # noqa: BLE001 - damaged from here on
+        ok = False
+    return b''.join(out), ok
+
+
+def salvage_ros1(src, dst):
+    """Rewrite the intact connections and messages of a damaged ROS 1 bag into ``dst``.
+
+    Returns ``(chunks damaged or cut, messages without a readable connection)``, or None
+    when not even the file magic is intact. The records are walked from the start (a cut
+    chunk gives the messages that decompress), then written again with rosbags' rosbag1
+    writer, which adds the index rosbags reads by. The input is only read.
+    """
+    import mmap
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys.msg import normalize_msgtype
+    with open(src, 'rb') as fh:
+        if fh.read(len(ROS1_MAGIC)) != ROS1_MAGIC:
+            return None
+        raw = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    try:
+        conns, msgs, damaged = {}, [], 0
+
+        def take(fields, data):
+            op = fields['op'][:1]
+            if op == b'\x07':
+                info = _ros1_fields(data)
+                conns[int.from_bytes(fields['conn'], 'little')] = (
+                    fields['topic'].decode(), info['type'].decode(),
+                    info.get('message_definition', b'').decode(), info['md5sum'].decode())
+            elif op == b'\x02':
+                t = fields['time']
+                msgs.append((int.from_bytes(fields['conn'], 'little'),
+                             int.from_bytes(t[:4], 'little') * NS +
+                             int.from_bytes(t[4:8], 'little'), bytes(data)))
+        for fields, data, complete in _ros1_walk(raw, len(ROS1_MAGIC)):
+            op = fields['op'][:1]
+            if op == b'\x05':
+                inner, ok = _ros1_chunk(fields, data, complete)
+                for f2, d2, c2 in _ros1_walk(inner):
+                    if not c2:
+                        ok = False
+                        break
+                    try:
+                        take(f2, d2)
+                    except (KeyError, ValueError, UnicodeDecodeError):
+                        ok = False
+                        break
+                damaged += not ok
+            elif complete:
+                try:
+                    take(fields, data)
+                except (KeyError, ValueError, UnicodeDecodeError):
+                    damaged += 1
+            if not complete:
+                damaged += op != b'\x05'
+                break
+    finally:
+        raw.close()
+    writer = Writer(dst)
+    writer.open()
+    out, orphans = {}, 0
+    try:
+        by_args = {}
+        for cid, (topic, typ, msgdef, md5) in conns.items():
+            key = (topic, typ, md5)
+            if key not in by_args:
+                by_args[key] = writer.add_connection(topic, normalize_msgtype(typ),
+                                                     msgdef=msgdef, md5sum=md5)
+            out[cid] = by_args[key]
+        for cid, t, data in sorted(msgs, key=lambda m: m[1]):
+            if cid in out:
+                writer.write(out[cid], t, data)
+            else:
+                orphans += 1
+    finally:
+        writer.close()
+    return damaged, orphans
+
+
 def _metadata_counts(path):
     """Message counts per topic of a bag directory's metadata.yaml ({} when unreadable)."""
     meta = Path(path) / 'metadata.yaml'
@@ -536,7 +681,7 @@ def _metadata_counts(path):
 
 def _single_storage(path, target):
     """The one storage file (.mcap, .db3 or either file-compressed) of a bag path, or None."""
-    names = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd')
+    names = ('.mcap', '.db3', '.mcap.zstd', '.db3.zstd', '.bag')
     if Path(target).is_file() and Path(target).name.endswith(names):
         return Path(target)
     if Path(path).is_dir():
@@ -637,7 +782,13 @@ def _salvage(path, target, exc):
             _zstd_prefix(single, inner)
             single = inner
         copy = Path(tmp.name) / name
-        if single.suffix == '.mcap':
+        if single.suffix == '.bag':
+            kept = salvage_ros1(single, copy)
+            if kept is not None:
+                what = ', '.join([f'{kept[0]} chunk(s) damaged or cut'] * bool(kept[0]) + [
+                    f'{kept[1]} messages without their connection'] * bool(kept[1])
+                    ) or 'its index is unreadable'
+        elif single.suffix == '.mcap':
             kept = salvage_mcap(single, copy)
             if kept is not None:
                 dropped, tail = kept
