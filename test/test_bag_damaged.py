@@ -274,8 +274,8 @@ def test_split_bag_with_a_damaged_file_reads_the_others(tmp_path, damage):
 
 
 def test_cut_ros1_bag_read_to_the_cut(tmp_path):
-    # uncompressed chunks: a compressed chunk that is cut gives nothing (bz2 and lz4 decode
-    # whole blocks, larger than the chunk of this bag)
+    # uncompressed chunks: a compressed chunk that is cut gives only its whole compressed
+    # blocks (bz2: up to 900 kB, more than this bag holds)
     t_ns, speed, _, _ = bc._profile()
     path = bc.write_rosbags1(tmp_path / 'cut.bag', bc._series('float64', 'float64', ()))
     raw = path.read_bytes()
