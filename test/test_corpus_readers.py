@@ -131,7 +131,8 @@ def _cached_corpus():
         sys.path.pop(0)
     cache = reader_corpus.default_cache()
     have = all(reader_corpus.find_sdist(cache, p, v[0]) is not None
-               for p, v in reader_corpus.PACKAGES.items() if v[2] in ('can', 'dbc', 'gpx'))
+               for p, v in reader_corpus.PACKAGES.items()
+               if set(v[2]) & {'can', 'dbc', 'gpx'})
     return reader_corpus, cache, have
 
 
