@@ -287,3 +287,15 @@ def test_cut_ros1_bag_read_to_the_cut(tmp_path):
     assert any('cut.bag is damaged' in n for n in rep['notes']), rep['notes']
     k = rep['samples_used']
     assert doc['distance_m'] == pytest.approx(_distance(t_ns[:k], speed[:k]), rel=1e-6)
+
+
+def test_message_compressed_bag_reads_the_same_for_every_caller(tmp_path):
+    # rosbag2 message compression is undone by the reader open_bag yields, one message at a
+    # time: callers of reader.messages() (the FIT export) get CDR as from rosbags itself
+    path, t_ns, speed = _float64_bag(tmp_path / 'mz', compression='message')
+    with bag_io.open_bag(path) as reader:
+        conns = [c for c in reader.connections if c.topic == '/vehicle/speed']
+        raws = [raw for _, _, raw in reader.messages(connections=conns)]
+        via = [raw for _, _, raw in bag_io.iter_messages(reader, conns)]
+    np.testing.assert_array_equal(bag_io.decode_float64(raws), speed)
+    assert raws == via

@@ -86,7 +86,9 @@ def _tree(root):
     (a / 'corrupt' / 'metadata.yaml').write_text('rosbag2_bagfile_information: [not, a, bag\n')
     (a / 'empty.mcap').write_bytes(b'')
     db3 = next((a / 'trip1').glob('*.db3')).read_bytes()
-    (a / 'truncated.db3').write_bytes(db3[:len(db3) // 3])
+    # cut inside its first page: nothing left to salvage (a longer cut is read up to the
+    # cut, test_bag_damaged.py), so the source stays an error row
+    (a / 'truncated.db3').write_bytes(db3[:2048])
     (b / 'garbage.asc').write_text('this is not\x00 a CAN log\n' * 5)
     (a / 'empty.csv').write_text('')
     (root / 'notes.txt').write_text('not a source')

@@ -159,6 +159,21 @@ def _tolerant_reader_class():
 
     class TolerantReader(AnyReader):
         skipped = ()
+        decompress_messages = False     # zstd frames (message compression) undone here
+        frames_skipped = 0              # frames that did not decompress (damaged)
+
+        def messages(self, *args, **kwargs):
+            items = super().messages(*args, **kwargs)
+            if not self.decompress_messages:
+                yield from items
+                return
+            for conn, t, raw in items:
+                try:
+                    data = _zstd_decompress(raw)
+                except Exception:  # noqa: BLE001 - one damaged frame costs that message
+                    self.frames_skipped += 1
+                    continue
+                yield conn, t, data
 
         def _open(self):
             for reader in self.readers:
@@ -951,20 +966,6 @@ def expected_counts(reader, connections):
     return sum(meta.get(c.topic, c.msgcount) for c in connections)
 
 
-def _unpacked(reader, items, loss):
-    """Messages of ``items``, zstd frames decompressed when ``reader.decompress_messages``."""
-    unpack = getattr(reader, 'decompress_messages', False)
-    for item in items:
-        if unpack:
-            try:
-                item = (item[0], item[1], _zstd_decompress(item[2]))
-            except Exception:  # noqa: BLE001 - one damaged frame costs that message
-                if loss is not None:
-                    loss.skipped += 1
-                continue
-        yield item
-
-
 def _resume_salvaged(reader, connections, t_last, k_last, exc, loss):
     """Read on from a salvaged copy of the bag after the last message given.
 
@@ -987,7 +988,7 @@ def _resume_salvaged(reader, connections, t_last, k_last, exc, loss):
         skip = k_last
         if not conns:
             return
-        for c, t, raw in _unpacked(sub, sub.messages(connections=conns, start=t_last), loss):
+        for c, t, raw in sub.messages(connections=conns, start=t_last):
             if t == t_last and skip:
                 skip -= 1
                 continue
@@ -1005,13 +1006,13 @@ def iter_messages(reader, connections=(), path='', loss=None):
     (:func:`salvage_sqlite`, :func:`salvage_mcap`: a damaged page or chunk costs the
     messages on it) and read on after the last message given (same stamp: the ones not yet
     given); otherwise the iteration ends. ``loss.read`` counts the messages given,
-    ``loss.error`` says what failed, ``loss.salvaged`` how the rest was read. zstd-framed
-    messages (``reader.decompress_messages``: rosbag2 message compression) are
-    decompressed; one that does not decompress is skipped and counted in ``loss.skipped``.
+    ``loss.error`` says what failed, ``loss.salvaged`` how the rest was read, and
+    ``loss.skipped`` the zstd frames that did not decompress (rosbag2 message compression
+    is undone by the reader of :func:`open_bag`, one message at a time).
     """
     n, t_last, k_last = 0, None, 0
     try:
-        for item in _unpacked(reader, reader.messages(connections=connections), loss):
+        for item in reader.messages(connections=connections):
             n += 1
             if item[1] == t_last:
                 k_last += 1
@@ -1038,6 +1039,8 @@ def iter_messages(reader, connections=(), path='', loss=None):
             loss.error += f'; then: {describe_error(path or "bag", exc2)}'
     if loss is not None:
         loss.read = n
+        loss.skipped = reader.frames_skipped + sum(
+            sub.frames_skipped for sub, _ in getattr(reader, 'salvage_dirs', ()))
 
 
 def decode_float64(raws, store=None):
