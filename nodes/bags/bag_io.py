@@ -9,8 +9,10 @@ Fast paths: ``std_msgs/msg/Float64`` is 4 bytes of CDR encapsulation header and 
 little-endian double at offset 4 (the payload starts 8-aligned), so whole batches are decoded
 and encoded with numpy (:func:`decode_float64`, :func:`encode_float64`); anything else, or a
 big-endian message, falls back to ``rosbags`` (the fast path is tested equal to it).
-Corrupt, truncated or unreadable bags raise :class:`BagError` (a ``ValueError``: the CLI prints
-one line and exits 2).
+A damaged storage file (cut, a bad page or chunk) is salvaged into the temporary directory
+and read as far as it is intact (:func:`salvage_mcap`, :func:`salvage_sqlite`,
+:func:`salvage_ros1`; :func:`iter_messages` counts what is lost); bags with nothing intact
+raise :class:`BagError` (a ``ValueError``: the CLI prints one line and exits 2).
 """
 from collections import Counter, defaultdict
 from contextlib import contextmanager
@@ -149,9 +151,12 @@ def _tolerant_reader_class():
     is the ``.srv`` text, an empty or foreign schema) rejects the whole bag. This subclass
     does the same work per connection (rosbags 0.11.9, pinned in requirements.txt): a
     connection whose definition cannot be parsed, whose type stays undefined or whose hash
-    differs is left out of ``connections`` and listed in ``skipped`` as ``(connection,
-    reason)``; the others read as usual. Types without a stored definition come from the
-    default typestore (Jazzy).
+    differs (RIHS01 for ROS 2, the md5 sum of the definition for ROS 1) is left out of
+    ``connections`` and listed in ``skipped`` as ``(connection, reason)``; the others read
+    as usual. Types without a stored definition come from the default typestore (Jazzy).
+    With ``decompress_messages`` (rosbag2 message compression, set by :func:`open_bag`)
+    ``messages()`` undoes the zstd frame of each message; one that does not decompress is
+    skipped and counted in ``frames_skipped``.
     """
     from rosbags.highlevel import AnyReader
     from rosbags.interfaces import MessageDefinitionFormat
