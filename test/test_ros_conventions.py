@@ -26,7 +26,12 @@ PYPI_MODULES = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml',
                 'numba': None,     # numba: optional accelerator of the hybrid EMS loop
                 'orjson': None,    # optional accelerator of the CSV text (pyarrow's fallback)
                 'PIL': None,       # Pillow: installed with matplotlib (writes its PNGs)
-                'isal': None}      # isal: optional faster inflate of BLF containers (zlib else)
+                'isal': None,      # isal: optional faster inflate of BLF containers (zlib else)
+                # rosbags' own dependencies (zstd: Python 3.14's compression.zstd or its
+                # backport; lz4), installed with it: the damaged-bag salvage decompresses
+                # chunks and frames with them
+                'lz4': 'python3-rosbags-pip', 'backports': 'python3-rosbags-pip',
+                'compression': 'python3-rosbags-pip'}
 
 
 def _imports(*roots):
