@@ -69,7 +69,7 @@ EXPLAINED = {
                         'bag',
     'damaged_refused': 'damaged copy: refused with one error line',
     'value_ulp': 'Imu slope: the decoder takes -asin(2(wy - zx)) with numpy, the reference '
-                 'with math.asin: equal to 1 unit in the last place',
+                 'with math.asin: equal to 2 units in the last place',
     'damaged_undetected': 'a flipped byte inside a message of a sqlite3 file, or of a zstd '
                           'frame without a content checksum: read as another value (the '
                           'formats carry no checksum there; MCAP chunk CRCs are checked)',
