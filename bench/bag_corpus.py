@@ -546,19 +546,43 @@ def corpus_recipes():
     return r
 
 
+@contextlib.contextmanager
+def writers(cache, download=True):
+    """:func:`load_writers` for the ``with`` block only.
+
+    After it, ``sys.path`` and the modules imported from the writers' sources (and the
+    ``zstandard`` shim) are as before. The calling process may start others (pytest's dask
+    workers: a spawned process takes the parent's ``sys.path``, and distributed imports
+    ``zstandard`` at start).
+    """
+    path = list(sys.path)
+    before = set(sys.modules)
+    src = None
+    try:
+        src = load_writers(cache, download)
+        yield src
+    finally:
+        sys.path[:] = path
+        root = str(src) if src is not None else None
+        for name in set(sys.modules) - before:
+            where = getattr(sys.modules[name], '__file__', None) or ''
+            if name.split('.')[0] == 'zstandard' or (root and where.startswith(root)):
+                del sys.modules[name]
+
+
 def build_corpus(cache, download=True):
     """Write every bag of :func:`corpus_recipes` under ``cache/bags/vN``; returns the paths."""
-    load_writers(cache, download)
     base = Path(cache) / 'bags' / f'v{CORPUS_VERSION}'
     done = base / '.complete'
     recipes = corpus_recipes()
     if not done.exists():
-        if base.exists():
-            shutil.rmtree(base)
-        base.mkdir(parents=True)
-        for name, build in recipes.items():
-            build(base / name)
-        done.write_text(json.dumps(sorted(recipes)))
+        with writers(cache, download):
+            if base.exists():
+                shutil.rmtree(base)
+            base.mkdir(parents=True)
+            for name, build in recipes.items():
+                build(base / name)
+            done.write_text(json.dumps(sorted(recipes)))
     return [base / name for name in recipes]
 
 

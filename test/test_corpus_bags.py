@@ -8,6 +8,7 @@ its damaged copies too; any difference of a kind not in ``bag_corpus.EXPLAINED``
 """
 import os
 from pathlib import Path
+import sys
 
 import pytest
 
@@ -41,3 +42,21 @@ def test_bag_corpus_has_no_unexplained_difference(tmp_path):
     assert tally.kinds['damaged_read'] >= 15    # damaged copies read, their losses counted
     # every bag the estimator can use gave the trapezoid distance of the written speeds
     assert not tally.kinds['distance'] and len(tally.reports) >= 30
+
+
+def test_the_writers_leave_no_trace_in_the_process():
+    """The third-party writers and the zstandard shim are importable inside the block only.
+
+    A spawned process (dask's workers in test_fleet) takes the parent's ``sys.path``: a shim
+    ``zstandard`` left on it broke distributed's start (no ``__version__``).
+    """
+    cache = _cache()
+    path = list(sys.path)
+    had = 'zstandard' in sys.modules
+    with bc.writers(cache, download=False) as src:
+        assert str(src / 'shim') in sys.path or 'zstandard' in sys.modules
+        import mcap.writer  # noqa: F401
+    assert sys.path == path
+    assert ('zstandard' in sys.modules) == had
+    assert not [m for m, mod in list(sys.modules.items())
+                if str(src) in (getattr(mod, '__file__', None) or '')]
