@@ -124,6 +124,7 @@ def stub_powertrain(pt):
         res['wheel_power_w'] = np.asarray(iv.t_s, dtype=float)
         return res, state
     pt.run = run
+    pt._online_key = lambda: None   # no compiled online step on vectors: the stand-in runs
     return pt
 
 

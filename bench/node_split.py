@@ -13,8 +13,11 @@ compiled call, the totals), the output row, the battery point, the serialisation
 message, each publish, and the sample's bookkeeping (the speed cache and counts included).
 Each sample is run either one
 per ``--period-s`` (sleeping in between, as samples arrive at 100 Hz: the CPU caches are
-cold) or back to back (hot). Prints the median of every piece in µs and writes them as JSON
-(``--out``).
+cold) or back to back (hot). A third mode, ``evict`` (``--evict-mib``, default 128 MiB; 0:
+off), runs each sample right after writing a buffer larger than the CPU's level-2 caches,
+without sleeping: the caches are cold as on a host where other work runs between samples,
+but by the benchmark's own doing, so the figure depends less on what else the host runs.
+Prints the median of every piece in µs and writes them as JSON (``--out``).
 
 Benchmark only: the pieces are the node's own calls in the node's order (a change of
 ``_speed_one`` must be mirrored here; :func:`check_same_outputs` compares the
@@ -144,25 +147,41 @@ def check_same_outputs(config):
     return got['node'] == got['split'] and len(got['node']) > 0
 
 
-def run(config, n, period_s, warm=200):
-    """Per-piece medians/p99 [µs] of ``n`` samples one per ``period_s`` and back to back."""
+def evictor(mib):
+    """A function writing ``mib`` MiB (evicting the level-1/2 caches), or None for 0."""
+    if not mib:
+        return None
+    buf = np.ones(int(mib * 2**20) // 8)
+
+    def evict():
+        buf.sum()       # read only: no dirty lines left to write back during the sample
+    return evict
+
+
+def run(config, n, period_s, warm=200, evict_mib=128):
+    """Per-piece medians/p99 [µs] of ``n`` samples: one per ``period_s``, evicted, hot."""
     import gc
     import rclpy
     ctx, node = build(config)
     res = {'config': config}
     try:
-        msgs = messages(warm + 2 * n, 1000.0)
+        evict = evictor(evict_mib)
+        modes = [('cold', period_s, None), ('hot', 0.0, None)]
+        if evict is not None:
+            modes.insert(1, ('evict', 0.0, evict))
+        msgs = messages(warm + len(modes) * n, 1000.0)
         stamps = [0] * 11
         for data in msgs[:warm]:
             split_once(node, data, stamps)
         gc.collect()
         gc.freeze()
-        for mode, sleep, part in (('cold', period_s, msgs[warm:warm + n]),
-                                  ('hot', 0.0, msgs[warm + n:])):
+        for k, (mode, sleep, before) in enumerate(modes):
             rows = []
-            for data in part:
+            for data in msgs[warm + k * n:warm + (k + 1) * n]:
                 if sleep:
                     time.sleep(sleep)
+                if before is not None:
+                    before()
                 if split_once(node, data, stamps):
                     rows.append(np.diff(stamps))
             a = np.asarray(rows, dtype=float)[n // 10:] / 1e3
@@ -188,20 +207,24 @@ def main(argv=None):
                             'ebike'])
     p.add_argument('--samples', type=int, default=400)
     p.add_argument('--period-s', type=float, default=0.01)
+    p.add_argument('--evict-mib', type=float, default=128.0,
+                   help='the evict mode: MiB written before each sample (0: no evict mode)')
     p.add_argument('--check', action='store_true',
                    help='first check that the split path publishes what the node publishes')
     p.add_argument('--out', default=None, help='JSON output path')
     a = p.parse_args(argv)
     results = {'uptime': os.getloadavg(), 'samples': a.samples, 'period_s': a.period_s,
-               'cases': []}
+               'evict_mib': a.evict_mib, 'cases': []}
     for config in a.configs:
         if a.check and not check_same_outputs(config):
             print(f'{config}: the split path does not publish what the node does')
             return 1
-        r = run(config, a.samples, a.period_s)
+        r = run(config, a.samples, a.period_s, evict_mib=a.evict_mib)
         results['cases'].append(r)
         cols = PIECES + ('entry_to_first_publish', 'entry_to_last_publish', 'whole')
         print_cold_hot(f'{config} ({r["topics"]} topics)', r['cold'], r['hot'], cols)
+        if 'evict' in r:
+            print_cold_hot('  the same evicted', r['evict'], r['hot'], cols)
     return finish(results, a.out)
 
 

@@ -110,50 +110,39 @@ class EstimatorState:
         return st
 
 
-# ``powertrain`` and ``totals`` of an EstimatorState: while the online step runs on its
-# vectors (energy_models.step_vectors) the state object and the totals dict are built from
-# them when read; setting either makes the next step load the vectors from the new value.
+class _FromVectors:
+    """A field of :class:`EstimatorState` the online step's vectors may be ahead of.
 
-def _get_powertrain(self):
-    d = self.__dict__
-    vec = d.get('_vec')
-    if vec is not None and vec.state_dirty:
-        d['_powertrain'] = vec.state_object()
-    return d['_powertrain']
+    While the online step runs on its vectors (:mod:`energy_models.step_vectors`) the
+    powertrain state object and the totals dict are built from them when read
+    (``StepVectors.read_powertrain`` / ``read_totals``); setting either makes the next step
+    load the vectors from the new value (``StepVectors.forget``). The value itself is kept
+    in the instance dict under ``'_' + name``.
+    """
 
+    def __init__(self, name, doc):
+        self.key, self.read, self.__doc__ = '_' + name, 'read_' + name, doc
 
-def _set_powertrain(self, state):
-    d = self.__dict__
-    d['_powertrain'] = state
-    vec = d.get('_vec')
-    if vec is not None:
-        vec.state_dirty, vec.held = False, None
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        d = obj.__dict__
+        vec = d.get('_vec')
+        return d[self.key] if vec is None else getattr(vec, self.read)(d)
 
-
-def _get_totals(self):
-    d = self.__dict__
-    vec = d.get('_vec')
-    if vec is not None:
-        if vec.totals_dirty:
-            if d['_totals'] is None:
-                d['_totals'] = {}
-            vec.totals_into(d['_totals'])
-        vec.totals_held = None      # the caller may change the dict: reloaded at the next step
-    return d['_totals']
+    def __set__(self, obj, value):
+        d = obj.__dict__
+        d[self.key] = value
+        vec = d.get('_vec')
+        if vec is not None:
+            vec.forget(self.key)
 
 
-def _set_totals(self, tot):
-    d = self.__dict__
-    d['_totals'] = tot
-    vec = d.get('_vec')
-    if vec is not None:
-        vec.totals_dirty, vec.totals_held = False, None
-
-
-EstimatorState.powertrain = property(_get_powertrain, _set_powertrain,
-                                     doc='the powertrain state after the last interval')
-EstimatorState.totals = property(_get_totals, _set_totals,
-                                 doc='the running totals (summary.accumulate_one)')
+# after the dataclass is made (a descriptor in the class body would be the fields' default)
+EstimatorState.powertrain = _FromVectors('powertrain',
+                                         'the powertrain state after the last interval')
+EstimatorState.totals = _FromVectors('totals', 'the running totals (summary.accumulate_one)')
+_UNSET = object()
 
 
 class OnlineEstimator:
@@ -174,20 +163,44 @@ class OnlineEstimator:
         self.state = state
         self._vec = None            # the compiled path's vectors (energy_models.step_vectors)
 
+    @property
+    def powertrain(self):
+        """The powertrain stepped; setting one (a runtime change) checks its online key again.
+
+        The powertrain's online key (:mod:`energy_models.step_vectors`: whether its compiled
+        kernel covers the configuration, what the vectors are built from) is read at the
+        first step and after each setting of this attribute, not per sample: a powertrain
+        changed in place (attributes replaced) after it was stepped takes effect here once
+        it is set again (``est.powertrain = pt``).
+        """
+        return self._powertrain
+
+    @powertrain.setter
+    def powertrain(self, pt):
+        self._powertrain = pt
+        self._key = _UNSET          # the online key, read at the next step
+        self._ready = None          # the vectors the common case steps on directly
+
     def _vector_step(self, t0, v0, a0, t, v, alpha):
         """The interval on the compiled path's vectors: its outputs, or None (not available).
 
         None (the caller runs the powertrain's ``run``) without a compiled online kernel for
-        this configuration now, or for a state of another class than the kernel's.
+        this configuration, or for a state of another class than the kernel's. Once the
+        vectors hold the state's values, :attr:`_ready` lets :meth:`step` call them directly
+        until something else is set (the state, its powertrain state or totals, the
+        powertrain).
         """
-        pt = self.powertrain
-        key = pt._online_key()
+        key = self._key
+        if key is _UNSET:
+            key = self._key = self._powertrain._online_key()
         if key is None:
             return None
+        pt = self._powertrain
         vec = self._vec
         if vec is None or vec.spec.key is not key:
             spec = pt._online_spec()
             if spec is None:
+                self._key = None
                 return None
             vec = self._vec = StepVectors(spec, pt)
         st = self.state
@@ -209,6 +222,7 @@ class OnlineEstimator:
                 d['_totals'] = {}
             if not vec.load_totals(d['_totals']):
                 return None
+        self._ready = vec
         return vec.run(t0, v0, a0, t, v, alpha)
 
     def total(self, name, default=None):
@@ -302,6 +316,10 @@ class OnlineEstimator:
         meas = {k: float(x) for k, x in measured.items() if x is not None} \
             if measured else None
         if not meas:            # the compiled path on preallocated vectors, when there is one
+            vec = self._ready   # the common case: the vectors ahead of the state they hold
+            if vec is not None and vec.state_dirty and vec.totals_dirty and \
+                    st.__dict__.get('_vec') is vec:
+                return StepResult(_OK, vec.run(t0, v0, a0, t, v, alpha), '')
             x = self._vector_step(t0, v0, a0, t, v, alpha)
             if x is not None:
                 return StepResult(_OK, x, '')

@@ -132,10 +132,14 @@ class StepVectors:
         self.flags, self.ints = spec.flags, spec.ints
         self.held = self.base = self.totals_held = None
         self.state_dirty = self.totals_dirty = False
+        self.call = spec.kernel     # the dispatcher, then its machine-code entry (jit.fast)
 
     def run(self, t0, v0, a0, t1, v1, a1):
         """One interval (the samples as floats) on the vectors: its :class:`Outputs`."""
-        fast(self.spec.kernel)(t0, v0, a0, t1, v1, a1, *self.call_args)
+        call = self.call
+        call(t0, v0, a0, t1, v1, a1, *self.call_args)
+        if call is self.spec.kernel:    # the dispatcher has seen these arguments' types
+            self.call = fast(call)
         self.state_dirty = self.totals_dirty = True
         vals = self.out.tolist()
         for j in self.flags:
@@ -143,6 +147,33 @@ class StepVectors:
         for j in self.ints:
             vals[j] = int(vals[j])
         return Outputs(vals, self.index)
+
+    # -- the fields of an EstimatorState that holds these vectors (estimator._FromVectors)
+
+    def read_powertrain(self, d):
+        """The state's powertrain state (``d``: its instance dict), built when behind."""
+        if self.state_dirty:
+            d['_powertrain'] = self.state_object()
+        return d['_powertrain']
+
+    def read_totals(self, d):
+        """The state's totals dict (``d``: its instance dict), brought up to date.
+
+        The caller may change the dict: it is loaded again at the next step.
+        """
+        if self.totals_dirty:
+            if d['_totals'] is None:
+                d['_totals'] = {}
+            self.totals_into(d['_totals'])
+        self.totals_held = None
+        return d['_totals']
+
+    def forget(self, key):
+        """The state's ``'_powertrain'`` or ``'_totals'`` was set: the vectors load it next."""
+        if key == '_powertrain':
+            self.state_dirty, self.held = False, None
+        else:
+            self.totals_dirty, self.totals_held = False, None
 
     def state_object(self):
         """The powertrain state the vectors hold, as a new state object (then held)."""

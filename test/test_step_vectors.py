@@ -130,3 +130,40 @@ def test_state_set_between_steps_is_loaded_and_reads_see_the_vectors():
     est.reset_totals()
     est.step(2.2, 6.0)
     assert est.state.totals['intervals'] == 1
+
+
+@pytest.mark.parametrize('config', ['icev_compact', 'hev_parallel'])
+def test_a_powertrain_set_while_running_takes_effect_at_the_next_step(config):
+    """A runtime change (a new powertrain set on the estimator) reaches the compiled step.
+
+    The online key is read once per powertrain set, not per sample: the rows after the
+    change must be those of the step before the vectors (switched off, the same change at
+    the same sample), and differ from the rows without the change.
+    """
+    numba_or_skip(icev_kernel)
+    stream = random_stream(600, 5)
+
+    def run(vectors, change_at):
+        pts = [powertrain(config), powertrain(config, 'vehicle.mass_kg=2500.0')]
+        if not vectors:
+            for pt in pts:
+                pt._online_key = lambda: None
+        est = OnlineEstimator(pts[0])
+        rows, keys = [], set()
+        for k, (t, v, s) in enumerate(zip(*stream)):
+            if k == change_at:
+                est.powertrain = pts[1]
+            r = est.step(t, v, s)
+            if r.outputs is not None:
+                rows.append(dict(r.outputs))
+            if est._vec is not None:
+                keys.add(id(est._vec))
+        return rows, est, len(keys)
+
+    fast, est, n_vectors = run(True, 300)
+    ref, ref_est, _ = run(False, 300)
+    assert n_vectors == 2 and ref_est._vec is None      # the vectors rebuilt for the change
+    assert fast == ref
+    assert json.dumps(est.state.to_dict()) == json.dumps(ref_est.state.to_dict())
+    unchanged, _, _ = run(True, None)
+    assert unchanged[:250] == fast[:250] and unchanged[-50:] != fast[-50:]

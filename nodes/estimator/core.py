@@ -239,7 +239,7 @@ class EstimatorCore:
                                    max_speed_mps=self.node['node.max_speed_mps'])
         self.state_cls = type(self.est.state.powertrain)
         self._running = _RunningTotals(self)
-        self._recipe = None        # (outputs index, vectors, getter) of output_row
+        self._recipe = None        # (outputs index, vectors, getter or None) of output_row
         # volumetric fuel rate -> fuel power: density [kg/L] x 1000 L/m^3 x LHV [J/kg]
         self.fuel_j_per_m3 = (self.cfg.get('engine.fuel_density_kgpl', 0.0) * 1000.0 *
                               self.cfg.get('engine.fuel_lhv_jpkg', 0.0))
@@ -390,16 +390,14 @@ class EstimatorCore:
         The values of :meth:`values_to_publish` as a list in :attr:`float_topics` order (the
         node's per-sample path: no dict).
         """
-        rec = self._recipe      # outputs of the compiled path: straight from its vectors
-        if out.__class__ is Outputs and rec is not None and out._index is rec[0] and \
-                rec[1].totals_dirty:
-            return list(rec[2](out._values + rec[1].tot.tolist()))
-        vec = self.est._vec
-        if out.__class__ is Outputs and vec is not None and out._index is vec.index and \
-                vec.totals_dirty:
-            getter = self._row_recipe(vec)
-            if getter is not None:
-                self._recipe = (vec.index, vec, getter)
+        if out.__class__ is Outputs:    # the compiled path: straight from its vectors
+            rec = self._recipe
+            if rec is None or out._index is not rec[0]:     # once per set of vectors
+                vec = self.est._vec
+                rec = self._recipe = (out._index, vec, self._row_recipe(vec) if vec is not None
+                                      and out._index is vec.index else None)
+            _, vec, getter = rec
+            if getter is not None and vec.totals_dirty:
                 return list(getter(out._values + vec.tot.tolist()))
         return [float(x) for x in self._topic_row(out, self._running, self.est.state)]
 
