@@ -6,9 +6,9 @@
 Runs ``OnlineEstimator.step`` on a gentle speed ramp, one sample per ``--period-s`` (cold
 CPU caches, as at 100 Hz) and back to back (hot), and times, by wrapping the functions the
 step calls (no copy of their bodies): the whole step, the vectors' part
-(``StepVectors.run``: the compiled ``*_online`` call, the outputs list and its view) and the
-compiled call inside it (the entry ``jit.fast`` returns: interval, fused kernel, outputs,
-running totals). Derived: the Python glue of ``run`` around the call (``run - kernel``) and
+(``StepVectors.run``: the compiled call, the outputs list and its view) and the compiled
+call inside it (``StepVectors.call``: the entry of the ``*_packed`` wrapper of ``*_online``:
+interval, fused kernel, outputs, running totals). Derived: the Python glue of ``run`` around the call (``run - kernel``) and
 the rest of ``step`` (guard, counters, key and state checks, the StepResult). The wrappers
 add a few µs to each piece they time. Prints medians in µs; ``--out`` writes them as JSON.
 """
@@ -47,10 +47,10 @@ def run(config, n, period_s):
     for k in range(3):                  # first sample, warm-up of the fused entry
         est.step(0.01 * k, 8.0)
     times = {}
-    saved = (step_vectors.StepVectors.run, step_vectors.fast)
-    fast = step_vectors.fast
+    vec = est._vec                      # its compiled call (the packed wrapper's entry)
+    saved = (step_vectors.StepVectors.run, vec.call)
     step_vectors.StepVectors.run = _timed(saved[0], times, 'run')
-    step_vectors.fast = lambda fn: _timed(fast(fn), times, 'kernel')
+    vec.call = _timed(saved[1], times, 'kernel')
     try:
         ns = time.perf_counter_ns
         for k in range(3, n + 3):
@@ -60,7 +60,7 @@ def run(config, n, period_s):
             est.step(0.01 * k, 8.0 + 4.0 * math.sin(0.01 * k))
             times.setdefault('step', []).append(ns() - t0)
     finally:
-        step_vectors.StepVectors.run, step_vectors.fast = saved
+        step_vectors.StepVectors.run, vec.call = saved
     med = {k: float(np.median(v)) / 1e3 for k, v in times.items()}
     med['run_glue'] = med['run'] - med['kernel']
     med['step_rest'] = med['step'] - med['run']

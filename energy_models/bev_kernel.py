@@ -20,7 +20,7 @@ import numpy as np
 
 from . import jit
 from .battery_kernel import N_BATTERY, operating_point
-from .interval_kernel import accumulate_totals, midpoint_interval
+from .interval_kernel import accumulate_totals, midpoint_interval, pack_arrays, part
 from .motor import motor_point, quadratic_power
 from .road_load import road_force
 
@@ -95,9 +95,18 @@ def bev_online(t0, v0, a0, t1, v1, a1, ivec, cf, bp, ocv_x, ocv_y, r_x, r_y, res
     accumulate_totals(res, plan, tot, present)
 
 
+def bev_packed(t0, v0, a0, t1, v1, a1, f, n):
+    """:func:`bev_online` on its arrays in two blocks (``interval_kernel.pack_arrays``)."""
+    _bev_online(
+        t0, v0, a0, t1, v1, a1, part(f, n, 0), part(f, n, 1), part(f, n, 2), part(f, n, 3),
+        part(f, n, 4), part(f, n, 5), part(f, n, 6), part(f, n, 7), part(n, n, 8), part(f, n, 9),
+        part(f, n, 10))
+
+
 _COMPILED = {}
 KERNELS = ('bev_step',)
 ONLINE = 'bev_online'
+PACKED, PACKED_LAYOUT = 'bev_packed', 'ffffffffiff'   # ONLINE on two blocks, its arrays
 
 
 def _warm(name, fn):
@@ -109,11 +118,13 @@ def _warm(name, fn):
         return
     from .summary import totals_plan
     slots, _, plan = totals_plan(OUTPUTS)
-    fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0, np.ones(N_INTERVAL), *args, np.zeros(N_OUT), plan,
-       np.zeros(len(slots)), np.zeros(len(slots)))
+    arrays = (np.ones(N_INTERVAL), *args, np.zeros(N_OUT), plan, np.zeros(len(slots)),
+              np.zeros(len(slots)))
+    fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0, *(arrays if name == ONLINE else pack_arrays(arrays)[:2]))
 
 
 _bev_step = bev_step  # what the online kernel calls: the compiled step (see compiled)
+_bev_online = bev_online  # what the packed one calls: the compiled online kernel
 
 
 def compiled(name):
@@ -123,14 +134,20 @@ def compiled(name):
         if step is None:
             return None
         globals()['_bev_step'] = step
+    if name == PACKED and name not in _COMPILED:    # likewise the online kernel first
+        online = compiled(ONLINE)
+        if online is None:
+            return None
+        globals()['_bev_online'] = online
     return jit.compiled_once(_COMPILED, name, globals()[name], lambda fn: _warm(name, fn))
 
 
 def warm_up():
     """Compile (or load from the cache) the kernel now; True when it is compiled.
 
-    The online step's kernel (``ONLINE``) as well, so that the first sample does not pay it.
+    The online step's kernel (``ONLINE``) and its packed wrapper (``PACKED``) as well, so
+    that the first sample does not pay them.
     """
     done = compiled('bev_step') is not None
-    compiled(ONLINE)
+    compiled(PACKED)
     return done

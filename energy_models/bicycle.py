@@ -421,7 +421,8 @@ class Bicycle(Powertrain):
         fc = self._fused_constants()
         layout = fc[3]
         return StepSpec(fn, fc[2], layout.OUTPUTS, layout.FLAGS, layout.INTS, _ek.N_INTERVAL,
-                        layout.N_OUT, _ek.N_STATE, key=fc, state_cls=CyclistState)
+                        layout.N_OUT, _ek.N_STATE, key=fc, state_cls=CyclistState,
+                        packed=_ek.compiled(_ek.PACKED), layout=_ek.PACKED_LAYOUT)
 
     def _online_load(self, vec, state):
         """The gear and the state vector of ``state`` into ``vec``; the base state."""

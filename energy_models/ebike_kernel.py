@@ -30,7 +30,8 @@ import numpy as np
 from . import jit
 from .battery_kernel import operating_point
 from .drivetrain import shift_gear
-from .interval_kernel import accumulate_totals, load_interval, midpoint_interval, store_column
+from .interval_kernel import (accumulate_totals, load_interval, midpoint_interval, pack_arrays,
+                              part, store_column)
 from .motor import peak_torque, quadratic_power
 from .road_load import road_force
 
@@ -342,9 +343,19 @@ def cycle_online(t0, v0, a0, t1, v1, a1, ivec, cf, up, down, ratios, levels, bp,
     accumulate_totals(res, plan, tot, present)
 
 
+def cycle_packed(t0, v0, a0, t1, v1, a1, f, n):
+    """:func:`cycle_online` on its arrays in two blocks (``interval_kernel.pack_arrays``)."""
+    _cycle_online(
+        t0, v0, a0, t1, v1, a1, part(f, n, 0), part(f, n, 1), part(f, n, 2), part(f, n, 3),
+        part(f, n, 4), part(f, n, 5), part(f, n, 6), part(f, n, 7), part(f, n, 8), part(f, n, 9),
+        part(f, n, 10), part(n, n, 11), part(f, n, 12), part(f, n, 13), part(n, n, 14),
+        part(f, n, 15), part(f, n, 16))
+
+
 _COMPILED = {}
 KERNELS = ('cycle_step', 'cycle_rows')
 ONLINE = 'cycle_online'
+PACKED, PACKED_LAYOUT = 'cycle_packed', 'fffffffffffiffiff'   # ONLINE on two blocks
 
 
 def _warm(name, fn):
@@ -363,12 +374,14 @@ def _warm(name, fn):
     else:
         from .summary import totals_plan
         slots, _, plan = totals_plan(OUTPUTS)
-        fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0, np.zeros(N_INTERVAL), cf, one, one, np.ones(2), one,
-           *bat, pos, st, np.zeros(N_OUT + 1), plan, np.zeros(len(slots)),
-           np.zeros(len(slots)))
+        arrays = (np.zeros(N_INTERVAL), cf, one, one, np.ones(2), one, *bat, pos, st,
+                  np.zeros(N_OUT + 1), plan, np.zeros(len(slots)), np.zeros(len(slots)))
+        fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0,
+           *(arrays if name == ONLINE else pack_arrays(arrays)[:2]))
 
 
 _cycle_step = cycle_step  # what the online kernel calls: the compiled step (see compiled)
+_cycle_online = cycle_online  # what the packed one calls: the compiled online kernel
 
 
 def compiled(name):
@@ -378,14 +391,20 @@ def compiled(name):
         if step is None:
             return None
         globals()['_cycle_step'] = step
+    if name == PACKED and name not in _COMPILED:    # likewise the online kernel first
+        online = compiled(ONLINE)
+        if online is None:
+            return None
+        globals()['_cycle_online'] = online
     return jit.compiled_once(_COMPILED, name, globals()[name], lambda fn: _warm(name, fn))
 
 
 def warm_up():
     """Compile (or load from the cache) both kernels now; True when they are compiled.
 
-    The online step's kernel (``ONLINE``) as well, so that the first sample does not pay it.
+    The online step's kernel (``ONLINE``) and its packed wrapper (``PACKED``) as well, so
+    that the first sample does not pay them.
     """
     done = [compiled(name) is not None for name in KERNELS]
-    compiled(ONLINE)
+    compiled(PACKED)
     return all(done)

@@ -424,9 +424,11 @@ class _Hybrid(Powertrain):
             return None
         head, tail = self._fused_constants()
         names, src, flags, ints = self._fused_layout
+        packed = self._step_kernel.replace('_step', '_packed')
         return StepSpec(fn, head + tail, names, flags, ints, _hybrid_kernel.N_INTERVAL,
                         _hybrid_kernel.N_STEP, _ems_kernel.S_DIST + 1, src,
-                        self.__dict__['_fc_step'], HybridState)
+                        self.__dict__['_fc_step'], HybridState,
+                        _hybrid_kernel.compiled(packed), _hybrid_kernel.PACKED_LAYOUT[packed])
 
     def _online_load(self, vec, state):
         """The gear and the EMS loop's state vector of ``state`` into ``vec``; the base state."""

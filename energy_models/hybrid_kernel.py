@@ -29,7 +29,8 @@ import numpy as np
 
 from . import jit
 from .drivetrain import shift_gear, wheel_torque
-from .interval_kernel import accumulate_totals, gather_outputs, midpoint_interval
+from .interval_kernel import (accumulate_totals, gather_outputs, midpoint_interval,
+                              pack_arrays, part)
 from .engine import (full_load_natural, full_load_turbo_point, high_load_fuel_power,
                      willans_fuel_power)
 from .battery_kernel import chemical_power as battery_chemical_power, interp, operating_point
@@ -670,15 +671,40 @@ def series_online(t0, v0, a0, t1, v1, a1, ivec, hc, cf, pg_row, pf_row, ool_pg, 
     accumulate_totals(out, plan, tot, present)
 
 
+def parallel_packed(t0, v0, a0, t1, v1, a1, f, n):
+    """:func:`parallel_online` on its arrays in two blocks (``interval_kernel.pack_arrays``)."""
+    _parallel_online(
+        t0, v0, a0, t1, v1, a1, part(f, n, 0), part(f, n, 1), part(f, n, 2), part(f, n, 3),
+        part(f, n, 4), part(f, n, 5), part(f, n, 6), part(f, n, 7), part(n, n, 8), part(f, n, 9),
+        part(f, n, 10), part(f, n, 11), part(f, n, 12), part(f, n, 13), part(f, n, 14),
+        part(f, n, 15), part(n, n, 16), part(f, n, 17), part(n, n, 18), part(f, n, 19),
+        part(f, n, 20))
+
+
+def series_packed(t0, v0, a0, t1, v1, a1, f, n):
+    """:func:`series_online` on its arrays in two blocks (``interval_kernel.pack_arrays``)."""
+    _series_online(
+        t0, v0, a0, t1, v1, a1, part(f, n, 0), part(f, n, 1), part(f, n, 2), part(f, n, 3),
+        part(f, n, 4), part(f, n, 5), part(f, n, 6), part(f, n, 7), part(f, n, 8), part(f, n, 9),
+        part(n, n, 10), part(f, n, 11), part(f, n, 12), part(f, n, 13), part(f, n, 14),
+        part(f, n, 15), part(f, n, 16), part(f, n, 17), part(n, n, 18), part(f, n, 19),
+        part(n, n, 20), part(f, n, 21), part(f, n, 22))
+
+
 _COMPILED = {}
 KERNELS = ('parallel_rows', 'series_rows', 'settle_rows', 'chosen_rows', 'series_chosen_rows',
            'mode_rows', 'parallel_inputs_rows', 'series_inputs_rows', 'parallel_step',
            'series_step')
 ONLINE = ('parallel_online', 'series_online')   # compiled on first use (the online step's)
+PACKED = ('parallel_packed', 'series_packed')   # ONLINE on two blocks, their arrays:
+PACKED_LAYOUT = {'parallel_packed': 'ffffffffifffffffififf',
+                 'series_packed': 'ffffffffffifffffffififf'}
 
 
 _parallel_step = parallel_step      # what the online kernels call: the compiled steps
 _series_step = series_step
+_parallel_online = parallel_online  # what the packed ones call: the compiled online kernels
+_series_online = series_online
 
 
 def _compiled(name):
@@ -687,6 +713,11 @@ def _compiled(name):
         if step is None:
             return None
         globals()['_' + name.replace('_online', '_step')] = step
+    if name in PACKED and name not in _COMPILED:    # likewise the online kernel first
+        online = _compiled(name.replace('_packed', '_online'))
+        if online is None:
+            return None
+        globals()['_' + name.replace('_packed', '_online')] = online
     return jit.compiled_once(_COMPILED, name, globals()[name], lambda fn: _warm(name, fn))
 
 
@@ -722,15 +753,16 @@ def _warm(name, fn):
     elif name == 'parallel_step':
         fn(ivec, hc, cf, x, one, one, np.ones(2), *ems, *bat[1:], bat[0], st,
            np.zeros(N_STEP))
-    elif name in ONLINE:
+    elif name in ONLINE or name in PACKED:
         from .summary import totals_plan
         names = ('t_s', 'dt_s', 'speed_mps', 'accel_mps2', 'slope_rad', 'wheel_power_w')
         slots, _, plan = totals_plan(names)
         vecs = (np.arange(6), np.zeros(6), plan, np.zeros(len(slots)), np.zeros(len(slots)))
-        tables = (x, one, one, np.ones(2)) if name == 'parallel_online' else (
+        tables = (x, one, one, np.ones(2)) if name.startswith('parallel') else (
             x, x) + (np.zeros(2),) * 4
-        fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0, ivec, hc, cf, *tables, *ems, *bat[1:], bat[0], st,
-           np.zeros(N_STEP), *vecs)
+        arrays = (ivec, hc, cf, *tables, *ems, *bat[1:], bat[0], st, np.zeros(N_STEP), *vecs)
+        fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0,
+           *(arrays if name in ONLINE else pack_arrays(arrays)[:2]))
     else:
         ool = (np.zeros(2),) * 4
         fn(ivec, hc, cf, x, x, *ool, *ems, *bat[1:], bat[0], st, np.zeros(N_STEP))
@@ -739,10 +771,11 @@ def _warm(name, fn):
 def warm_up():
     """Compile (or load from the cache) the kernels now; True when they are all compiled.
 
-    The online step's kernels (``ONLINE``) as well, so that the first sample does not pay them.
+    The online step's kernels (``ONLINE``) and their packed wrappers (``PACKED``) as well, so
+    that the first sample does not pay them.
     """
     done = [_compiled(name) is not None for name in KERNELS]
-    for name in ONLINE:
+    for name in PACKED:
         _compiled(name)
     return all(done)
 

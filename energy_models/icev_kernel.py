@@ -31,7 +31,8 @@ from .drivetrain import bisect_right, hold_gear, wheel_torque
 from .engine import (full_load_turbo_point, high_load_fuel_power, MODE_CUTOFF, MODE_IDLE,
                      MODE_OFF, MODE_SLIP, MODE_TRACTION, willans_fuel_power,
                      willans_inverse_efficiency)
-from .interval_kernel import accumulate_totals, load_interval, midpoint_interval, store_column
+from .interval_kernel import (accumulate_totals, load_interval, midpoint_interval, pack_arrays,
+                              part, store_column)
 from .road_load import road_force
 
 # every output of the chain, in the order the ICEV publishes them
@@ -247,9 +248,17 @@ def icev_online(t0, v0, a0, t1, v1, a1, ivec, cf, up, down, ratios, res, plan, t
     accumulate_totals(res, plan, tot, present)
 
 
+def icev_packed(t0, v0, a0, t1, v1, a1, f, n):
+    """:func:`icev_online` on its arrays in two blocks (``interval_kernel.pack_arrays``)."""
+    _icev_online(
+        t0, v0, a0, t1, v1, a1, part(f, n, 0), part(f, n, 1), part(f, n, 2), part(f, n, 3),
+        part(f, n, 4), part(f, n, 5), part(n, n, 6), part(f, n, 7), part(f, n, 8))
+
+
 _COMPILED = {}
 KERNELS = ('icev_step', 'icev_rows')
 ONLINE = 'icev_online'
+PACKED, PACKED_LAYOUT = 'icev_packed', 'ffffffiff'     # ONLINE on two blocks, its arrays
 
 
 def _warm(name, fn):
@@ -260,9 +269,15 @@ def _warm(name, fn):
         fn(np.ones(N_INTERVAL), cf, one, one, np.ones(2), np.zeros(N_OUT))
     elif name == 'icev_rows':
         fn(one, one, one, one, one, 0, cf, one, one, np.ones(2), np.zeros((N_OUT, 1)))
+    elif name == ONLINE:
+        fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0, *_online_arrays(cf, one))
     else:
-        fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0, np.zeros(N_INTERVAL), cf, one, one, np.ones(2),
-           np.zeros(N_OUT), *_warm_totals())
+        fn(0.0, 1.0, 0.0, 1.0, 1.0, 0.0, *pack_arrays(_online_arrays(cf, one))[:2])
+
+
+def _online_arrays(cf, one):
+    """The arrays of a warm-up call of the online kernel."""
+    return (np.zeros(N_INTERVAL), cf, one, one, np.ones(2), np.zeros(N_OUT)) + _warm_totals()
 
 
 def _warm_totals():
@@ -273,6 +288,7 @@ def _warm_totals():
 
 
 _icev_step = icev_step  # what the online kernel calls: the compiled step (see compiled)
+_icev_online = icev_online  # what the packed one calls: the compiled online kernel
 
 
 def compiled(name):
@@ -282,14 +298,20 @@ def compiled(name):
         if step is None:
             return None
         globals()['_icev_step'] = step
+    if name == PACKED and name not in _COMPILED:    # likewise the online kernel first
+        online = compiled(ONLINE)
+        if online is None:
+            return None
+        globals()['_icev_online'] = online
     return jit.compiled_once(_COMPILED, name, globals()[name], lambda fn: _warm(name, fn))
 
 
 def warm_up():
     """Compile (or load from the cache) both kernels now; True when they are compiled.
 
-    The online step's kernel (``ONLINE``) as well, so that the first sample does not pay it.
+    The online step's kernel (``ONLINE``) and its packed wrapper (``PACKED``) as well, so
+    that the first sample does not pay them.
     """
     done = [compiled(name) is not None for name in KERNELS]
-    compiled(ONLINE)
+    compiled(PACKED)
     return all(done)

@@ -17,7 +17,10 @@ each compiled by ``compiled(name)``). This module is the glue the powertrains sh
 - :func:`load_interval` / :func:`store_column`: the batch loop's interval vector and output
   columns (compiled with the loop);
 - :class:`Layout`: the output vector of a powertrain that publishes a subset of its
-  kernel's outputs in its own order (the bicycle, the e-bike).
+  kernel's outputs in its own order (the bicycle, the e-bike);
+- :func:`pack_arrays` / :func:`part`: an online kernel's arrays in two blocks for its
+  ``*_packed`` wrapper (every kernel module here and :mod:`energy_models.hybrid_kernel`: one
+  compiled call with two arrays instead of 9-23).
 """
 import numpy as np
 
@@ -230,3 +233,46 @@ def accumulate_totals(out, plan, tot, present):
         else:
             tot[hi], present[hi] = x, 1.0
         k += 3
+
+
+# -- the online kernels' arrays packed into two blocks (energy_models.step_vectors)
+#
+# A compiled call types and unboxes each array argument (an array object, its data and a
+# reference for the call, touched per call): cold (the caches emptied between samples, as at
+# 100 Hz on a shared host), about 0.7 µs per array over a floor of about 19 µs per call. The
+# online kernels take 9-23 arrays; their ``*_packed`` wrappers take the same arrays as two
+# blocks, one float64 and one int64, and slice them apart (views, no copy) for the call.
+
+def pack_arrays(arrays):
+    """(float64 block, int64 block, layout, views) of the 1-D ``arrays`` packed for a call.
+
+    The int64 block starts with the (start, stop) of every array in its block, two per
+    array in order (:func:`part` slices them apart); ``layout``: one letter per array, ``f``
+    float64 or ``i`` int64; ``views``: each array's view into its block (the values copied).
+    None when an array is not a 1-D float64 or int64 array.
+    """
+    kinds = []
+    for a in arrays:
+        if a.ndim != 1 or a.dtype not in (np.float64, np.int64):
+            return None
+        kinds.append('i' if a.dtype == np.int64 else 'f')
+    sizes = {'f': 0, 'i': 2 * len(arrays)}
+    bounds = []
+    for a, kind in zip(arrays, kinds):
+        bounds += [sizes[kind], sizes[kind] + len(a)]
+        sizes[kind] += len(a)
+    f = np.zeros(max(sizes['f'], 1))
+    n = np.zeros(sizes['i'], dtype=np.int64)
+    n[:2 * len(arrays)] = bounds
+    views = []
+    for j, (a, kind) in enumerate(zip(arrays, kinds)):
+        v = (n if kind == 'i' else f)[bounds[2 * j]:bounds[2 * j + 1]]
+        v[:] = a
+        views.append(v)
+    return f, n, ''.join(kinds), views
+
+
+@jit.jitable
+def part(block, n, j):
+    """Array ``j`` of a :func:`pack_arrays` call: its view into ``block`` (``f`` or ``n``)."""
+    return block[n[2 * j]:n[2 * j + 1]]

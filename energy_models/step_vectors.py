@@ -16,6 +16,11 @@ two samples as floats and does the whole interval on the vectors of a :class:`St
   :func:`energy_models.summary.accumulate_one`, in its order, so the totals are the same to
   the last bit).
 
+The call itself goes to the kernel's ``*_packed`` wrapper when it has one: every array of
+the call (interval, configuration and tables, result, state, outputs, totals) is a view into
+one float64 and one int64 block (:func:`energy_models.interval_kernel.pack_arrays`), so the
+compiled call unboxes two arrays instead of 9-23 (cold, about 0.7 µs each).
+
 No Python object is built per sample but the outputs list behind an :class:`Outputs` view
 (a read-only mapping name → float/bool/int in the chain's order). The powertrain state and
 the totals dict are built from the vectors only when they are read
@@ -33,6 +38,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from .interval_kernel import pack_arrays
 from .jit import fast
 from .summary import totals_plan
 
@@ -42,16 +48,31 @@ class Outputs(Mapping):
 
     Behaves as the dict the element-wise chain returns (``==`` a dict of the same items,
     ``dict(outputs)``, ``keys``/``items``/``get``); values are Python floats, flags bools
-    and codes ints.
+    and codes ints. ``kinds``: (flag positions, code positions, the set of both) of a list
+    that still holds them as floats, typed on the first read of one of them or of all (the
+    node publishes the float outputs before anything reads a flag or a code).
     """
 
-    __slots__ = ('_values', '_index')
+    __slots__ = ('_values', '_index', '_kinds')
 
-    def __init__(self, values, index):
-        self._values, self._index = values, index
+    def __init__(self, values, index, kinds=None):
+        self._values, self._index, self._kinds = values, index, kinds
+
+    def _typed(self):
+        """The values list, its flags and codes typed (once)."""
+        vals, kinds = self._values, self._kinds
+        if kinds is not None:
+            for j in kinds[0]:
+                vals[j] = vals[j] > 0.5
+            for j in kinds[1]:
+                vals[j] = int(vals[j])
+            self._kinds = None
+        return vals
 
     def __getitem__(self, name):
-        return self._values[self._index[name]]
+        i = self._index[name]
+        kinds = self._kinds
+        return (self._typed() if kinds is not None and i in kinds[2] else self._values)[i]
 
     def __iter__(self):
         return iter(self._index)
@@ -65,7 +86,10 @@ class Outputs(Mapping):
     def get(self, name, default=None):
         """The value of output ``name``, else ``default``."""
         i = self._index.get(name)
-        return default if i is None else self._values[i]
+        if i is None:
+            return default
+        kinds = self._kinds
+        return (self._typed() if kinds is not None and i in kinds[2] else self._values)[i]
 
     def __repr__(self):
         return f'Outputs({dict(self)!r})'
@@ -82,15 +106,19 @@ class StepSpec:
     vector, the positions of the outputs in it (see
     :func:`energy_models.interval_kernel.gather_outputs`), else None; ``key``: what the
     layout was built from (the vectors are rebuilt when the powertrain's key changes);
-    ``state_cls``: the state class the kernel carries (other states take the generic path).
+    ``state_cls``: the state class the kernel carries (other states take the generic path);
+    ``packed``: the compiled ``*_packed`` wrapper of ``kernel`` (its arrays in two blocks,
+    :func:`energy_models.interval_kernel.pack_arrays`) and ``layout`` the kinds of the
+    arrays it slices (``PACKED_LAYOUT`` of the kernel module), or None: the arrays one by one.
     """
 
     __slots__ = ('kernel', 'args', 'names', 'flags', 'ints', 'n_interval', 'n_result',
-                 'n_state', 'src', 'key', 'state_cls')
+                 'n_state', 'src', 'key', 'state_cls', 'packed', 'layout')
 
     def __init__(self, kernel, args, names, flags, ints, n_interval, n_result, n_state=0,
-                 src=None, key=None, state_cls=None):
+                 src=None, key=None, state_cls=None, packed=None, layout=None):
         self.kernel, self.args, self.names = kernel, tuple(args), tuple(names)
+        self.packed, self.layout = packed, layout
         self.state_cls = state_cls
         self.flags, self.ints = tuple(flags), tuple(ints)
         self.n_interval, self.n_result, self.n_state = n_interval, n_result, n_state
@@ -129,24 +157,46 @@ class StepVectors:
         self.present = np.zeros(len(self.slots))
         self.call_args = (self.ivec,) + spec.args + self.vectors + (
             self.plan, self.tot, self.present)
+        self.call = spec.kernel     # the dispatcher, then its machine-code entry (jit.fast)
+        if spec.packed is not None:
+            self._pack(spec)
         self.flags, self.ints = spec.flags, spec.ints
+        self.kinds = (spec.flags, spec.ints, frozenset(spec.flags + spec.ints)) \
+            if spec.flags or spec.ints else None
         self.held = self.base = self.totals_held = None
         self.state_dirty = self.totals_dirty = False
-        self.call = spec.kernel     # the dispatcher, then its machine-code entry (jit.fast)
+
+    def _pack(self, spec):
+        """The call on two blocks (``spec.packed``): the vectors become views into them.
+
+        Left as it is (the arrays one by one) when the arrays are not of the wrapper's
+        layout.
+        """
+        packed = pack_arrays(self.call_args)
+        if packed is None or packed[2] != spec.layout:
+            return
+        f, n, _, views = packed
+        self.ivec, self.tot, self.present = views[0], views[-2], views[-1]
+        k = 1 + len(spec.args)
+        vectors = views[k:k + len(self.vectors)]
+        if spec.n_state:
+            self.st, vectors = vectors[0], vectors[1:]
+        self.res = vectors[0]
+        if spec.src is not None:
+            self.src, self.out = vectors[1], vectors[2]
+        else:
+            self.out = self.res[:len(spec.names)]
+        self.vectors = tuple(views[k:k + len(self.vectors)])
+        self.call_args, self.call = (f, n), spec.packed
 
     def run(self, t0, v0, a0, t1, v1, a1):
         """One interval (the samples as floats) on the vectors: its :class:`Outputs`."""
         call = self.call
         call(t0, v0, a0, t1, v1, a1, *self.call_args)
-        if call is self.spec.kernel:    # the dispatcher has seen these arguments' types
-            self.call = fast(call)
+        if call is self.spec.kernel or call is self.spec.packed:   # the dispatcher has seen
+            self.call = fast(call)                                 # these arguments' types
         self.state_dirty = self.totals_dirty = True
-        vals = self.out.tolist()
-        for j in self.flags:
-            vals[j] = vals[j] > 0.5
-        for j in self.ints:
-            vals[j] = int(vals[j])
-        return Outputs(vals, self.index)
+        return Outputs(self.out.tolist(), self.index, self.kinds)
 
     # -- the fields of an EstimatorState that holds these vectors (estimator._FromVectors)
 

@@ -91,7 +91,8 @@ def _kernel_online_spec(kernels, fused_constants):
         return None
     fc = fused_constants()
     return StepSpec(fn, fc[1], kernels.OUTPUTS, kernels.FLAGS, kernels.INTS, kernels.N_INTERVAL,
-                    kernels.N_OUT, key=fc, state_cls=PowertrainState)
+                    kernels.N_OUT, key=fc, state_cls=PowertrainState,
+                    packed=kernels.compiled(kernels.PACKED), layout=kernels.PACKED_LAYOUT)
 
 
 class Powertrain:

@@ -147,9 +147,10 @@ def test_step_without_numba_equals_compiled(config, name, soc, monkeypatch):
     if not hk.warm_up():
         pytest.skip('Numba not available')
     fused = []
-    real = hk.fast
+    real, run = hk.fast, step_vectors.StepVectors.run     # the vectors' call: one per run
     monkeypatch.setattr(hk, 'fast', lambda fn: fused.append(fn) or real(fn))
-    monkeypatch.setattr(step_vectors, 'fast', lambda fn: fused.append(fn) or real(fn))
+    monkeypatch.setattr(step_vectors.StepVectors, 'run',
+                        lambda self, *a: fused.append(self.call) or run(self, *a))
     t, v, s = cycle(name)
     extra = () if soc is None else (f'battery.soc_init={soc}',)
     runs = []

@@ -167,3 +167,44 @@ def test_a_powertrain_set_while_running_takes_effect_at_the_next_step(config):
     assert json.dumps(est.state.to_dict()) == json.dumps(ref_est.state.to_dict())
     unchanged, _, _ = run(True, None)
     assert unchanged[:250] == fast[:250] and unchanged[-50:] != fast[-50:]
+
+
+def test_pack_arrays_views_share_the_blocks():
+    """pack_arrays: the values copied, each view writing into its block, bounds in order."""
+    from energy_models.interval_kernel import pack_arrays
+    a, b, c = np.arange(3.0), np.array([7, 8], dtype=np.int64), np.array([0.5])
+    f, n, layout, views = pack_arrays((a, b, c))
+    assert layout == 'fif' and f.tolist() == [0.0, 1.0, 2.0, 0.5]
+    assert n.tolist() == [0, 3, 6, 8, 3, 4, 7, 8]
+    assert [v.tolist() for v in views] == [a.tolist(), b.tolist(), c.tolist()]
+    views[2][0] = 9.0
+    views[1][1] = 5
+    assert f[3] == 9.0 and n[7] == 5 and c[0] == 0.5      # the blocks, not the originals
+    assert pack_arrays((a, np.zeros((2, 2)))) is None
+    assert pack_arrays((a, np.zeros(2, dtype=np.float32))) is None
+
+
+@pytest.mark.parametrize('config', CONFIGS)
+def test_vectors_call_the_packed_wrapper_else_the_arrays_one_by_one(config, monkeypatch):
+    """Every powertrain's online call takes two blocks; with another layout, the arrays.
+
+    Both calls give the same rows and state as the powertrain's own step.
+    """
+    import energy_models.step_vectors as sv
+    numba_or_skip(icev_kernel)
+    stream = random_stream(300, 9, config in ('ebike', 'bicycle'))
+    ref, _, ref_est = run_stream(powertrain(config), stream, False)
+    rows, _, est = run_stream(powertrain(config), stream, True)
+    vec = est._vec
+    assert vec.call is not vec.spec.kernel and len(vec.call_args) == 2
+    assert vec.ivec.base is vec.call_args[0] and vec.tot.base is vec.call_args[0]
+    assert rows == ref
+    assert json.dumps(est.state.to_dict()) == json.dumps(ref_est.state.to_dict())
+    real = sv.StepSpec.__init__
+
+    def other_layout(self, *args, **kw):
+        real(self, *args, **kw)
+        self.layout = 'x'
+    monkeypatch.setattr(sv.StepSpec, '__init__', other_layout)
+    rows, _, est = run_stream(powertrain(config), stream, True)
+    assert len(est._vec.call_args) > 2 and rows == ref

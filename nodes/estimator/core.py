@@ -240,6 +240,7 @@ class EstimatorCore:
         self.state_cls = type(self.est.state.powertrain)
         self._running = _RunningTotals(self)
         self._recipe = None        # (outputs index, vectors, getter or None) of output_row
+        self._battery_consts = (None,)  # (config, max voltage, capacity) of battery_point
         # volumetric fuel rate -> fuel power: density [kg/L] x 1000 L/m^3 x LHV [J/kg]
         self.fuel_j_per_m3 = (self.cfg.get('engine.fuel_density_kgpl', 0.0) * 1000.0 *
                               self.cfg.get('engine.fuel_lhv_jpkg', 0.0))
@@ -453,11 +454,15 @@ class EstimatorCore:
                 soc = self.est.state.powertrain.soc
         health = None
         v = out.get('voltage_v')
-        vmax = self.cfg.get('battery.max_voltage_v') or 0.0
+        consts = self._battery_consts       # read from the configuration once per config
+        if consts[0] is not self.cfg:
+            consts = self._battery_consts = (self.cfg, self.cfg.get('battery.max_voltage_v')
+                                              or 0.0, self.cfg.get('battery.capacity_ah'))
+        vmax = consts[1]
         if _finite(v) and vmax > 0 and v > vmax:
             health = 'overvoltage'
-        return (float(soc) if _finite(soc) else None, v, out.get('current_a'),
-                self.cfg.get('battery.capacity_ah'), health)
+        return (float(soc) if _finite(soc) else None, v, out.get('current_a'), consts[2],
+                health)
 
     # --- inputs ---------------------------------------------------------------------------
 
