@@ -8,8 +8,8 @@ CPU caches, as at 100 Hz) and back to back (hot), and times, by wrapping the fun
 step calls (no copy of their bodies): the whole step, the vectors' part
 (``StepVectors.run``: the compiled call, the outputs list and its view) and the compiled
 call inside it (``StepVectors.call``: the entry of the ``*_packed`` wrapper of ``*_online``:
-interval, fused kernel, outputs, running totals). Derived: the Python glue of ``run`` around the call (``run - kernel``) and
-the rest of ``step`` (guard, counters, key and state checks, the StepResult). The wrappers
+interval, fused kernel, outputs, running totals). Derived: the Python glue of ``run``
+around the call (``run - kernel``) and the rest of ``step`` (guard, counters, key and state checks, the StepResult). The wrappers
 add a few µs to each piece they time. Prints medians in µs; ``--out`` writes them as JSON.
 """
 import argparse

@@ -456,8 +456,9 @@ class EstimatorCore:
         v = out.get('voltage_v')
         consts = self._battery_consts       # read from the configuration once per config
         if consts[0] is not self.cfg:
-            consts = self._battery_consts = (self.cfg, self.cfg.get('battery.max_voltage_v')
-                                              or 0.0, self.cfg.get('battery.capacity_ah'))
+            cfg = self.cfg
+            consts = self._battery_consts = (
+                cfg, cfg.get('battery.max_voltage_v') or 0.0, cfg.get('battery.capacity_ah'))
         vmax = consts[1]
         if _finite(v) and vmax > 0 and v > vmax:
             health = 'overvoltage'
