@@ -10,7 +10,8 @@ step calls (no copy of their bodies): the whole step, the vectors' part
 call inside it (``StepVectors.call``: the entry of the ``*_packed`` wrapper of ``*_online``:
 interval, fused kernel, outputs, running totals). Derived: the Python glue of ``run``
 around the call (``run - kernel``) and the rest of ``step`` (guard, counters, key and
-state checks, the StepResult). The wrappers add a few µs to each piece they time. Prints medians in µs; ``--out`` writes them as JSON.
+state checks, the StepResult). The wrappers add a few µs to each piece they time. Prints
+medians in µs; ``--out`` writes them as JSON.
 """
 import argparse
 import math
