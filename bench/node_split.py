@@ -14,9 +14,10 @@ message, each publish, and the sample's bookkeeping (the speed cache and counts 
 Each sample is run either one
 per ``--period-s`` (sleeping in between, as samples arrive at 100 Hz: the CPU caches are
 cold) or back to back (hot). A third mode, ``evict`` (``--evict-mib``, default 128 MiB; 0:
-off), runs each sample right after writing a buffer larger than the CPU's level-2 caches,
-without sleeping: the caches are cold as on a host where other work runs between samples,
-but by the benchmark's own doing, so the figure depends less on what else the host runs.
+off), runs each sample right after reading a buffer that size, without sleeping: the
+level-1/2 caches and most of the process's share of the level-3 cache are emptied, as on a
+host where other work runs between samples, but by the benchmark's own doing, so the figure
+depends less on what else the host runs (read only: no dirty lines left to write back).
 Prints the median of every piece in µs and writes them as JSON (``--out``).
 
 Benchmark only: the pieces are the node's own calls in the node's order (a change of
@@ -148,7 +149,7 @@ def check_same_outputs(config):
 
 
 def evictor(mib):
-    """A function writing ``mib`` MiB (evicting the level-1/2 caches), or None for 0."""
+    """A function reading ``mib`` MiB (emptying the caches of the process), or None for 0."""
     if not mib:
         return None
     buf = np.ones(int(mib * 2**20) // 8)
@@ -224,7 +225,8 @@ def main(argv=None):
         cols = PIECES + ('entry_to_first_publish', 'entry_to_last_publish', 'whole')
         print_cold_hot(f'{config} ({r["topics"]} topics)', r['cold'], r['hot'], cols)
         if 'evict' in r:
-            print_cold_hot('  the same evicted', r['evict'], r['hot'], cols)
+            print_cold_hot(f'{config} evicted ({a.evict_mib:g} MiB read before each sample: '
+                           'the first figure)', r['evict'], r['hot'], cols)
     return finish(results, a.out)
 
 

@@ -92,3 +92,17 @@ def test_node_split_runs_the_node_own_path():
     pytest.importorskip('rclpy')
     import node_split
     assert node_split.check_same_outputs('bev_compact')
+
+
+@pytest.mark.ros
+def test_node_split_times_every_piece_in_its_three_modes():
+    """node_split.run: cold, evicted and hot medians of every piece, positive, nesting."""
+    pytest.importorskip('rclpy')
+    import node_split
+    r = node_split.run('icev_compact', 30, 0.001, warm=5, evict_mib=4)
+    for mode in ('cold', 'evict', 'hot'):
+        med = r[mode]
+        assert r[mode + '_samples'] == 27
+        assert all(med[p] > 0 for p in node_split.PIECES if p != 'battery_point')
+        assert med['entry_to_first_publish'] < med['entry_to_last_publish'] < med['whole']
+    assert 'evict' not in node_split.run('icev_compact', 10, 0.0, warm=5, evict_mib=0)
