@@ -769,15 +769,7 @@ def _salvage_split(path, exc):
             (work / 'metadata.yaml').write_text(yaml.safe_dump(doc, sort_keys=False))
         except Exception:  # noqa: BLE001 - an unreadable metadata.yaml: opening fails below
             pass
-    try:
-        reader = _open_reader(work)
-    except _open_errors():
-        tmp.cleanup()
-        raise BagError(describe_error(path, exc)) from None
-    if not reader.connections:
-        reader.close()
-        tmp.cleanup()
-        raise BagError(describe_error(path, exc))
+    reader = _open_salvaged(work, tmp, path, exc)
     reader.salvage_unreadable = 0
     why = ' '.join(str(exc).split()) or type(exc).__name__
     gone = f'; nothing of {", ".join(lost)} could be read' if lost else ''
@@ -824,6 +816,27 @@ def _salvage(path, target, exc):
                         if kept[1] else f'{kept[0]} rows read')
         if kept is None:
             raise BagError(describe_error(path, exc))
+    except BagError:
+        tmp.cleanup()
+        raise
+    except _open_errors():
+        tmp.cleanup()
+        raise BagError(describe_error(path, exc)) from None
+    reader = _open_salvaged(copy, tmp, path, exc, nothing_intact=True)
+    reader.salvage_unreadable = kept[1] if single.suffix == '.db3' else 0
+    note = (f'{name} is damaged ({why}): {what}; the intact records are read (from a '
+            f'copy in the temporary directory)')
+    return reader, tmp, note
+
+
+def _open_salvaged(copy, tmp, path, exc, nothing_intact=False):
+    """The reader of the salvaged ``copy`` of the bag at ``path`` (damaged by ``exc``).
+
+    When it cannot be opened or has no connection left, ``tmp`` (the copy's temporary
+    directory) is removed and a :class:`BagError` describes the original damage
+    (``nothing_intact``: saying that no intact record was found in it).
+    """
+    try:
         reader = _open_reader(copy)
     except BagError:
         tmp.cleanup()
@@ -834,12 +847,10 @@ def _salvage(path, target, exc):
     if not reader.connections:
         reader.close()
         tmp.cleanup()
-        raise BagError(describe_error(path, exc).replace(
-            ' (corrupt', ': no intact record in it (corrupt'))
-    reader.salvage_unreadable = kept[1] if single.suffix == '.db3' else 0
-    note = (f'{name} is damaged ({why}): {what}; the intact records are read (from a '
-            f'copy in the temporary directory)')
-    return reader, tmp, note
+        why = describe_error(path, exc)
+        raise BagError(why.replace(' (corrupt', ': no intact record in it (corrupt')
+                       if nothing_intact else why)
+    return reader
 
 
 def sqlite_cut(path):
