@@ -273,11 +273,16 @@ def write_rosbags2(path, series, storage='sqlite3', version=9, compression=None)
     w = Writer(path, version=version, storage_plugin=plugin)
     if compression:
         w.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
+    return _write_series(w, series, store, store.serialize_cdr, path)
+
+
+def _write_series(w, series, store, serialize, path):
+    """Open the rosbags writer ``w``, write ``series`` interleaved in time, close; ``path``."""
     w.open()
     conns = {}
     for topic, kind, _, _ in series:
         conns[topic] = w.add_connection(topic, TYPES[kind], typestore=store)
-    for t, topic, kind, raw in _interleaved(series, store, store.serialize_cdr):
+    for t, topic, kind, raw in _interleaved(series, store, serialize):
         w.write(conns[topic], t, raw)
     w.close()
     return path
@@ -290,14 +295,7 @@ def write_rosbags1(path, series, compression=None):
     w = Writer(path)
     if compression:
         w.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
-    w.open()
-    conns = {}
-    for topic, kind, _, _ in series:
-        conns[topic] = w.add_connection(topic, TYPES[kind], typestore=store)
-    for t, topic, kind, raw in _interleaved(series, store, store.serialize_ros1):
-        w.write(conns[topic], t, raw)
-    w.close()
-    return path
+    return _write_series(w, series, store, store.serialize_ros1, path)
 
 
 def _msgdef(store, msgtype, ros_version=2):
