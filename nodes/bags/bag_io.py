@@ -787,7 +787,7 @@ def _salvage(path, target, exc):
     tmp = tempfile.TemporaryDirectory(prefix='vehicle_energy_salvage_')
     why = ' '.join(str(exc).split()) or type(exc).__name__
     name = single.name
-    try:
+    with _cleaned_on_failure(tmp, path, exc):
         if name.endswith('.zstd'):          # rosbag2 file compression: its intact prefix
             name = name[:-len('.zstd')]
             inner = Path(tmp.name) / f'unpacked_{name}'
@@ -816,17 +816,28 @@ def _salvage(path, target, exc):
                         if kept[1] else f'{kept[0]} rows read')
         if kept is None:
             raise BagError(describe_error(path, exc))
+    reader = _open_salvaged(copy, tmp, path, exc, nothing_intact=True)
+    reader.salvage_unreadable = kept[1] if single.suffix == '.db3' else 0
+    note = (f'{name} is damaged ({why}): {what}; the intact records are read (from a '
+            f'copy in the temporary directory)')
+    return reader, tmp, note
+
+
+@contextmanager
+def _cleaned_on_failure(tmp, path, exc):
+    """A failure in the block removes ``tmp`` and is a :class:`BagError` on ``exc``'s bag.
+
+    A :class:`BagError` passes as it is; what rosbags or the storage raise
+    (:func:`_open_errors`) becomes the description of the original damage ``exc``.
+    """
+    try:
+        yield
     except BagError:
         tmp.cleanup()
         raise
     except _open_errors():
         tmp.cleanup()
         raise BagError(describe_error(path, exc)) from None
-    reader = _open_salvaged(copy, tmp, path, exc, nothing_intact=True)
-    reader.salvage_unreadable = kept[1] if single.suffix == '.db3' else 0
-    note = (f'{name} is damaged ({why}): {what}; the intact records are read (from a '
-            f'copy in the temporary directory)')
-    return reader, tmp, note
 
 
 def _open_salvaged(copy, tmp, path, exc, nothing_intact=False):
@@ -836,14 +847,8 @@ def _open_salvaged(copy, tmp, path, exc, nothing_intact=False):
     directory) is removed and a :class:`BagError` describes the original damage
     (``nothing_intact``: saying that no intact record was found in it).
     """
-    try:
+    with _cleaned_on_failure(tmp, path, exc):
         reader = _open_reader(copy)
-    except BagError:
-        tmp.cleanup()
-        raise
-    except _open_errors():
-        tmp.cleanup()
-        raise BagError(describe_error(path, exc)) from None
     if not reader.connections:
         reader.close()
         tmp.cleanup()
