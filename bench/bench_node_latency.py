@@ -12,7 +12,12 @@ probe's own Python overhead). CPU use is the estimator process's user+system tim
 run (/proc), in % of one core.
 
     python bench/bench_node_latency.py [--quick] [--duration-s 60] [--rates 100 1000]
-        [--configs icev_compact bev_compact] [--reliable]
+        [--configs icev_compact bev_compact] [--reliable] [--baseline [--paired]]
+
+With ``--paired`` every node case runs between two runs of the bare relay (relay, node,
+relay, ...: one relay between two consecutive cases serves both) and is compared with those
+two (:func:`paired_ratios`, :func:`paired_summary`; ``paired`` and ``paired_summary`` in the
+JSON instead of ``vs_relay``).
 
 Writes a markdown table to stdout and JSON to ``bench/results/node_latency.json``.
 """
@@ -779,6 +784,170 @@ def ratio_table(rat):
     return '\n'.join(lines)
 
 
+WITHIN_US = 500.0   # issue #14: the node's p99 within 0.5 ms of a bare relay's
+
+
+def case_plan(configs, rates, executors, reliable, repeat, paired):
+    """The cases in the order they run: (round, config, rate, reliable, executor) tuples.
+
+    Unpaired: per round every config (``relay`` included, if given) at every rate, as
+    before. ``paired``: per round and rate a relay run right before and right after every
+    node case; a relay between two node cases of the same rate (also across rounds) serves
+    as the after of one and the before of the next. Per round and rate the best-effort cases
+    come first, then (``reliable``, 1 kHz only) the reliable ones, each with relays of its own
+    input QoS; the relay always runs with the single-threaded executor.
+    """
+    def variants(config, rate):
+        rel = [False, True] if (reliable and rate >= 1000) else [False]
+        return [(r, e) for r in rel for e in (executors if config != 'relay' else ['single'])]
+
+    plan = []
+    if not paired:
+        for rnd in range(repeat):
+            for config in configs:
+                for rate in rates:
+                    plan += [(rnd, config, rate, r, e) for r, e in variants(config, rate)]
+        return plan
+    nodes = [c for c in configs if c != 'relay']
+    for rnd in range(repeat):
+        for rate in rates:
+            for rel in ([False, True] if (reliable and rate >= 1000) else [False]):
+                for config in nodes:
+                    for ex in executors:
+                        prev = plan[-1] if plan else None
+                        if prev is None or prev[1:4] != ('relay', rate, rel):
+                            plan.append((rnd, 'relay', rate, rel, 'single'))
+                        plan.append((rnd, config, rate, rel, ex))
+                        plan.append((rnd, 'relay', rate, rel, 'single'))
+    return plan
+
+
+def paired_ratios(rows, within_us=WITHIN_US):
+    """Per node case: its p99 against the relay runs right before and right after it.
+
+    ``rows`` in the order they ran (sorted by ``seq`` where given). The relays of a case are
+    its immediate neighbours in that order, and only if they are relay runs at the same
+    rate and input QoS; a case missing either (an interrupted run, an unpaired plan) gets
+    NaN for the comparison and ``paired`` False. Reported: both relay p99s, their mean, the node's p99
+    (first and last topic) minus that mean, and the spread |after - before| of the two relay
+    p99s (the resolution of that comparison). ``clean``: neither the case nor either of its
+    relays had a driver stall (``driver_stalls`` 0), the only cases :func:`paired_summary`
+    counts; ``within``: clean and the first topic's p99 - mean <= ``within_us``
+    (``last_within`` the same for the last topic).
+    """
+    order = sorted(range(len(rows)), key=lambda i: (rows[i].get('seq', i), i))
+    rows = [rows[i] for i in order]
+    nan = math.nan
+
+    def qos(r):
+        return (r.get('input_reliability') or '').split(',')[0]
+
+    def relay_at(j, case):
+        if 0 <= j < len(rows) and rows[j]['config'] == 'relay' and \
+                rows[j]['rate_hz'] == case['rate_hz'] and qos(rows[j]) == qos(case):
+            return rows[j]
+        return None
+
+    out = []
+    for j, r in enumerate(rows):
+        if r['config'] == 'relay':
+            continue
+        before, after = relay_at(j - 1, r), relay_at(j + 1, r)
+        b99 = before['latency_p99_us'] if before else nan
+        a99 = after['latency_p99_us'] if after else nan
+        mean = (b99 + a99) / 2.0
+        first = r['latency_p99_us'] - mean
+        last = r.get('last_latency_p99_us', nan) - mean
+        stalls = [x.get('driver_stalls', 0) for x in (r, before, after) if x is not None]
+        paired = before is not None and after is not None
+        clean = paired and all(s == 0 for s in stalls)
+        out.append({
+            'round': r.get('round'), 'seq': r.get('seq', j), 'config': r['config'],
+            'executor': r.get('executor', 'single'),
+            'input_reliability': r.get('input_reliability'), 'rate_hz': r['rate_hz'],
+            'lost': r['lost'], 'driver_stalls': r.get('driver_stalls', 0),
+            'relay_before_seq': before.get('seq', j - 1) if before else None,
+            'relay_after_seq': after.get('seq', j + 1) if after else None,
+            'relay_stalls': [x.get('driver_stalls', 0) if x else None
+                             for x in (before, after)],
+            'p99_us': r['latency_p99_us'], 'relay_before_p99_us': b99,
+            'relay_after_p99_us': a99, 'relay_mean_p99_us': mean,
+            'relay_spread_us': abs(a99 - b99), 'p99_minus_relay_mean_us': first,
+            'last_topic': r.get('last_topic'),
+            'last_p99_us': r.get('last_latency_p99_us', nan),
+            'last_p99_minus_relay_mean_us': last,
+            'paired': paired, 'clean': clean,
+            'within': bool(clean and first <= within_us),
+            'last_within': bool(clean and r.get('last_topic') and last <= within_us),
+            'load': r.get('load_average_1min')})
+    return out
+
+
+def paired_summary(pairs, within_us=WITHIN_US):
+    """Per case (config, executor, input QoS, rate) over its rounds of :func:`paired_ratios`.
+
+    The p99 - adjacent relay mean of every round (first and last topic), the relay spreads,
+    and how many of the clean rounds (no driver stall in the case or its two relays) are
+    within ``within_us``; rounds not clean are counted (``stalled``), not judged. NaN
+    comparisons (a relay run missing) are not clean.
+    """
+    groups = {}
+    for p in pairs:
+        key = (p['config'], p['executor'], p['input_reliability'], p['rate_hz'])
+        groups.setdefault(key, []).append(p)
+    out = []
+    for (config, ex, rel, rate), ps in groups.items():
+        clean = [p for p in ps if p['clean']]
+        has_last = bool(ps[0].get('last_topic'))
+        out.append({
+            'config': config, 'executor': ex, 'input_reliability': rel, 'rate_hz': rate,
+            'rounds': len(ps), 'clean': len(clean),
+            'stalled': sum(1 for p in ps if p['paired'] and not p['clean']),
+            'unpaired': sum(1 for p in ps if not p['paired']),
+            'lost': sum(p['lost'] for p in ps),
+            'p99_minus_relay_mean_us': [p['p99_minus_relay_mean_us'] for p in ps],
+            'last_topic': ps[0].get('last_topic'),
+            'last_p99_minus_relay_mean_us': [p['last_p99_minus_relay_mean_us'] for p in ps],
+            'relay_spread_us': [p['relay_spread_us'] for p in ps],
+            'within_us': within_us,
+            'within': sum(1 for p in clean if p['within']),
+            'last_within': sum(1 for p in clean if p['last_within']) if has_last else None})
+    return out
+
+
+def paired_table(pairs, summary):
+    """Markdown tables of :func:`paired_ratios` and :func:`paired_summary`."""
+    lines = ['| round | node | executor | rate [Hz] | lost | p99 [µs] '
+             '| relay p99 before / after [µs] | spread [µs] | p99 − relay mean [µs] '
+             '| last topic: p99 − relay mean [µs] | stalls (case; relays) | clean |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    for p in pairs:
+        lines.append(f'| {p["round"]} | {p["config"]} | {p["executor"]} | {p["rate_hz"]:g} '
+                     f'| {p["lost"]} | {p["p99_us"]:.0f} '
+                     f'| {p["relay_before_p99_us"]:.0f} / {p["relay_after_p99_us"]:.0f} '
+                     f'| {p["relay_spread_us"]:.0f} | {p["p99_minus_relay_mean_us"]:+.0f} '
+                     f'| {p.get("last_topic") or "–"}: '
+                     f'{p["last_p99_minus_relay_mean_us"]:+.0f} '
+                     f'| {p["driver_stalls"]}; '
+                     f'{"/".join("–" if s is None else str(s) for s in p["relay_stalls"])} '
+                     f'| {"yes" if p["clean"] else "no"} |')
+    lines += ['', '| node | executor | rate [Hz] | rounds (clean) | lost '
+              '| p99 − relay mean per round [µs] | last topic [µs] | relay spread [µs] '
+              '| within 0.5 ms: first / last topic |', '|---|---|---|---|---|---|---|---|---|']
+
+    def ms(xs):
+        return ', '.join(f'{x:+.0f}' for x in xs)
+    for s in summary:
+        last = '–' if s['last_within'] is None else s['last_within']
+        lines.append(f'| {s["config"]} | {s["executor"]} | {s["rate_hz"]:g} '
+                     f'| {s["rounds"]} ({s["clean"]}) | {s["lost"]} '
+                     f'| {ms(s["p99_minus_relay_mean_us"])} '
+                     f'| {ms(s["last_p99_minus_relay_mean_us"])} '
+                     f'| {", ".join(f"{x:.0f}" for x in s["relay_spread_us"])} '
+                     f'| {s["within"]} / {last} of {s["clean"]} |')
+    return '\n'.join(lines)
+
+
 def main(argv=None):
     """Run the cases, print the table, write the JSON."""
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -795,6 +964,9 @@ def main(argv=None):
                         '(e.g. node.qos.input_depth:=1000)')
     p.add_argument('--baseline', action='store_true',
                    help='also measure a bare rclpy relay node (no physics) for reference')
+    p.add_argument('--paired', action='store_true',
+                   help='run the relay right before and right after every node case and '
+                        'compare each case with those two runs (implies --baseline)')
     p.add_argument('--serve-relay', action='store_true', help=argparse.SUPPRESS)
     p.add_argument('--executor', nargs='+', choices=('single', 'events'), default=['single'],
                    help="estimator's executor(s): single (default) and/or events")
@@ -837,7 +1009,7 @@ def main(argv=None):
         configs = [x for c in configs for x in (c, STUB + c)]
     if a.before_tree:
         configs = [x for c in configs for x in (BEFORE + c, c)]
-    if a.baseline:
+    if a.baseline or a.paired:
         configs = ['relay'] + configs
     dur = a.duration_s if a.duration_s is not None else (3.0 if a.quick else 60.0)
     rows = []
@@ -852,45 +1024,52 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     load = start_load(a.load_procs) if a.load_procs and not a.callback_only else []
     try:
-        for rnd in range(a.repeat):
-            for config in ([] if a.callback_only else configs):
-                for rate in a.rates:
-                    d = dur if rate >= 1000 else min(dur, 20.0)
-                    variants = [False, True] if (a.reliable and rate >= 1000) else [False]
-                    for rel, ex in [(r, e) for r in variants
-                                    for e in (a.executor if config != 'relay' else ['single'])]:
-                        tr = None
-                        if a.trace:
-                            Path(a.trace).mkdir(parents=True, exist_ok=True)
-                            tr = Path(a.trace).resolve() / (
-                                f'r{rnd}_{config.replace(":", "_")}_{int(rate)}_{ex}.npz')
-                        r = run_case(config, rate, d, rel,
-                                     a.param if config != 'relay' else (), ex, a.before_tree,
-                                     tr)
-                        r['round'] = rnd
-                        rows.append(r)
-                        print(f'[{rnd}] {config} {rate:g} Hz '
-                              f'{"reliable" if rel else "best_effort"} {ex}: median '
-                              f'{r["latency_median_us"]:.0f} µs, p99 '
-                              f'{r["latency_p99_us"]:.0f} µs (last topic '
-                              f'{r.get("last_topic") or "-"}: p99 '
-                              f'{r.get("last_latency_p99_us", math.nan):.0f} µs, '
-                              f'{r.get("last_received", 0)} matched), lost {r["lost"]}/'
-                              f'{r["expected_outputs"]}, CPU {r["estimator_cpu_pct"]:.0f} %, '
-                              f'load {r["load_average_1min"][1]:.1f}, driver publish max '
-                              f'{r["driver_publish_max_us"]:.0f} µs', file=sys.stderr)
-                        out.write_text(json.dumps(report, indent=1))     # after every case
+        plan = [] if a.callback_only else case_plan(
+            configs, a.rates, a.executor, a.reliable, a.repeat, a.paired)
+        for seq, (rnd, config, rate, rel, ex) in enumerate(plan):
+            d = dur if rate >= 1000 else min(dur, 20.0)
+            tr = None
+            if a.trace:
+                Path(a.trace).mkdir(parents=True, exist_ok=True)
+                tr = Path(a.trace).resolve() / (
+                    (f's{seq}_' if a.paired else '') +
+                    f'r{rnd}_{config.replace(":", "_")}_{int(rate)}_{ex}.npz')
+            r = run_case(config, rate, d, rel, a.param if config != 'relay' else (), ex,
+                         a.before_tree, tr)
+            r['round'] = rnd
+            if a.paired:
+                r['seq'] = seq
+            rows.append(r)
+            print(f'[{rnd}{f"/{seq}" if a.paired else ""}] {config} {rate:g} Hz '
+                  f'{"reliable" if rel else "best_effort"} {ex}: median '
+                  f'{r["latency_median_us"]:.0f} µs, p99 '
+                  f'{r["latency_p99_us"]:.0f} µs (last topic '
+                  f'{r.get("last_topic") or "-"}: p99 '
+                  f'{r.get("last_latency_p99_us", math.nan):.0f} µs, '
+                  f'{r.get("last_received", 0)} matched), lost {r["lost"]}/'
+                  f'{r["expected_outputs"]}, CPU {r["estimator_cpu_pct"]:.0f} %, '
+                  f'load {r["load_average_1min"][1]:.1f}, driver publish max '
+                  f'{r["driver_publish_max_us"]:.0f} µs, stalls {r["driver_stalls"]}',
+                  file=sys.stderr)
+            out.write_text(json.dumps(report, indent=1))     # after every case
     finally:
         for proc in load:
             proc.kill()
             proc.wait()
     report['load_average'] = os.getloadavg()
-    report['vs_relay'] = ratios(rows)
+    if a.paired:      # vs_relay (one relay per round) would take any relay of the round
+        report['paired'] = paired_ratios(rows)
+        report['paired_summary'] = paired_summary(report['paired'])
+    else:
+        report['vs_relay'] = ratios(rows)
     out.write_text(json.dumps(report, indent=1))
     print(table(report))
-    if report['vs_relay']:
+    if report.get('vs_relay'):
         print()
         print(ratio_table(report['vs_relay']))
+    if report.get('paired'):
+        print()
+        print(paired_table(report['paired'], report['paired_summary']))
     return 0
 
 
