@@ -828,12 +828,12 @@ def paired_ratios(rows, within_us=WITHIN_US):
     ``rows`` in the order they ran (sorted by ``seq`` where given). The relays of a case are
     its immediate neighbours in that order, and only if they are relay runs at the same
     rate and input QoS; a case missing either (an interrupted run, an unpaired plan) gets
-    NaN for the comparison and ``paired`` False. Reported: both relay p99s, their mean, the node's p99
-    (first and last topic) minus that mean, and the spread |after - before| of the two relay
-    p99s (the resolution of that comparison). ``clean``: neither the case nor either of its
-    relays had a driver stall (``driver_stalls`` 0), the only cases :func:`paired_summary`
-    counts; ``within``: clean and the first topic's p99 - mean <= ``within_us``
-    (``last_within`` the same for the last topic).
+    NaN for the comparison and ``paired`` False. Reported: both relay p99s, their mean, the
+    node's p99 (first and last topic) minus that mean, and the spread |after - before| of
+    the two relay p99s (the resolution of that comparison). ``clean``: neither the case nor
+    either of its relays had a driver stall (``driver_stalls`` 0), the only cases
+    :func:`paired_summary` counts; ``within``: clean and the first topic's p99 - mean <=
+    ``within_us`` (``last_within`` the same for the last topic).
     """
     order = sorted(range(len(rows)), key=lambda i: (rows[i].get('seq', i), i))
     rows = [rows[i] for i in order]
