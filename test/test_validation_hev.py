@@ -205,3 +205,30 @@ def test_cli_validate_hev_list(tmp_path, capsys):
     only_gas = _write(tmp_path / 'GAS.csv', _pair('COROLLA', 'G1', make='TOYOTA'))
     assert main(['validate', 'hev', '--list', str(only_gas)]) != 0
     assert 'no full hybrid passes the filter' in capsys.readouterr().err
+
+
+def test_the_plot_names_what_each_panel_scores_as_city(tmp_path, monkeypatch):
+    """Gasoline city points are the hot UDDS, a hybrid's the FTP composite, a BEV's the UDDS.
+
+    Independent check: the legend texts read back from the figure that is saved.
+    """
+    import matplotlib.figure
+    from nodes.validation import report
+    legends = []
+    save = matplotlib.figure.Figure.savefig
+
+    def capture(self, *a, **k):
+        legends.extend([t.get_text() for t in ax.get_legend().get_texts()]
+                       for ax in self.axes)
+        return save(self, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, 'savefig', capture)
+    rec = {'udds_meas': 30.0, 'udds_pred': 31.0, 'hwfet_meas': 40.0, 'hwfet_pred': 39.0}
+    report.plot_predicted_vs_measured(tmp_path / 'p.png', [
+        ('gasoline', [dict(rec)], 'mpg', 'gasoline'), ('hev', [dict(rec)], 'mpg', 'hev'),
+        ('bev', [dict(rec)], 'kWh/100 mi', 'bev'), ('other', [dict(rec)], 'mpg')])
+    assert [city for city, _ in legends] == [
+        report.CITY_LABELS['gasoline'], report.CITY_LABELS['hev'], report.CITY_LABELS['bev'],
+        'city (UDDS)']
+    assert 'FTP composite' in legends[1][0] and 'hot UDDS' in legends[0][0]
+    assert {hw for _, hw in legends} == {'highway (HWFET)'}

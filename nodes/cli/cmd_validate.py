@@ -132,7 +132,8 @@ def _list_command(name):
                            f"(first: {records[0]['name']}: {records[0]['error_text']})")
         unit = 'kWh/100 mi' if name == 'bev' else 'mpg'
         if args.plot:
-            report.plot_predicted_vs_measured(args.plot, [(name.upper(), records, unit)])
+            kind = {'epa': 'gasoline'}.get(name, name)
+            report.plot_predicted_vs_measured(args.plot, [(name.upper(), records, unit, kind)])
         s = report.summary(records)
         if listed is not None:
             s['list_columns_alone'] = report.summary(listed)
@@ -295,10 +296,10 @@ def _all(args):
     if out is None:
         print(text)
         return 0
-    panels = [('gasoline, EPA 2022 (mpg)', records['gasoline'], 'mpg'),
-              ('BEV, EPA 2022 (kWh/100 mi)', records['bev'], 'kWh/100 mi'),
-              ('full hybrids, EPA 2022 (mpg)', records['hev'], 'mpg')]
-    panels += [(f"gasoline, EPA {r['year']} (mpg)", r['gasoline'], 'mpg')
+    panels = [('gasoline, EPA 2022 (mpg)', records['gasoline'], 'mpg', 'gasoline'),
+              ('BEV, EPA 2022 (kWh/100 mi)', records['bev'], 'kWh/100 mi', 'bev'),
+              ('full hybrids, EPA 2022 (mpg)', records['hev'], 'mpg', 'hev')]
+    panels += [(f"gasoline, EPA {r['year']} (mpg)", r['gasoline'], 'mpg', 'gasoline')
                for _, r in sections if report.summary(r['gasoline'])['representable']]
     report.plot_predicted_vs_measured(plot, panels)
     out.write_text(text)

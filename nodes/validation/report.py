@@ -694,15 +694,26 @@ def family_section(rows, gas, table):
     return '\n'.join(lines), cal
 
 
+# what each kind of record scores as its city result (the ``udds`` keys)
+CITY_LABELS = {'gasoline': 'city (hot UDDS: FTP bags 3 + 2)',
+               'bev': 'city (UDDS, charge-depleting)',
+               'hev': 'city (FTP composite, charge-sustaining)'}
+
+
 def plot_predicted_vs_measured(path, panels):
-    """Scatter predicted against measured, one panel per (title, records, unit)."""
+    """Scatter predicted against measured, one panel per (title, records, unit[, kind]).
+
+    ``kind`` (a key of :data:`CITY_LABELS`) names what the city points are; without it,
+    "city (UDDS)".
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.8))
-    for ax, (title, records, unit) in zip(np.atleast_1d(axes), panels):
+    for ax, (title, records, unit, *kind) in zip(np.atleast_1d(axes), panels):
         ok = _ok(records)
-        for cyc, colour, label in (('udds', 'tab:blue', 'city (UDDS)'),
+        city = CITY_LABELS.get(kind[0], 'city (UDDS)') if kind else 'city (UDDS)'
+        for cyc, colour, label in (('udds', 'tab:blue', city),
                                    ('hwfet', 'tab:orange', 'highway (HWFET)')):
             ax.scatter([r[f'{cyc}_meas'] for r in ok], [r[f'{cyc}_pred'] for r in ok], s=9,
                        alpha=0.6, color=colour, label=label)
