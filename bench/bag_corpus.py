@@ -109,17 +109,11 @@ def _zstandard_shim(folder):
 
 def load_writers(cache, download=True):
     """Make the third-party writers importable (sdists fetched with pip); returns their dir."""
-    from bench.reader_corpus import fetch, find_sdist
+    from bench.reader_corpus import cached_sdist
     src = Path(cache) / 'bags' / 'src'
     for package, (version, roots) in BAG_PACKAGES.items():
         if not all((src / r).is_dir() for r in roots):
-            sdist = find_sdist(cache, package, version)
-            if sdist is None:
-                if not download:
-                    raise FileNotFoundError(f'{package}=={version} not in {cache} (run '
-                                            'without --offline to download it)')
-                sdist = fetch(cache, package, version)
-            with tarfile.open(sdist) as tar:
+            with tarfile.open(cached_sdist(cache, package, version, download)) as tar:
                 members = [m for m in tar.getmembers()
                            if m.isfile() and '..' not in Path(m.name).parts
                            and not m.name.startswith('/')]

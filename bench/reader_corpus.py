@@ -166,6 +166,20 @@ def extract(cache, sdist, patterns):
     return sorted(paths)
 
 
+def cached_sdist(cache, package, version, download=True):
+    """The sdist of ``package==version`` in ``cache``, fetched with pip when missing.
+
+    Without ``download`` a missing one is a FileNotFoundError naming it (``--offline``).
+    """
+    sdist = find_sdist(cache, package, version)
+    if sdist is None:
+        if not download:
+            raise FileNotFoundError(f'{package}=={version} not in {cache} (run without '
+                                    '--offline to download it)')
+        sdist = fetch(cache, package, version)
+    return sdist
+
+
 def corpus(cache, sections, download=True):
     """Map each section to its files (downloading and extracting what is missing)."""
     files = {s: [] for s in sections}
@@ -173,13 +187,7 @@ def corpus(cache, sections, download=True):
         wanted = [u for u in used_by if u in sections]
         if not wanted:
             continue
-        sdist = find_sdist(cache, package, version)
-        if sdist is None:
-            if not download:
-                raise FileNotFoundError(f'{package}=={version} not in {cache} (run without '
-                                        '--offline to download it)')
-            sdist = fetch(cache, package, version)
-        found = extract(cache, sdist, patterns)
+        found = extract(cache, cached_sdist(cache, package, version, download), patterns)
         for section in wanted:
             files[section].extend(found)
     return files
