@@ -552,9 +552,14 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
                              receiver_poll_s, PEER if sim else '')
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         pub = node.create_publisher(TwistStamped, 'vehicle/speed', qos)
+        # every subscriber of the run matched: the node and, with sim:, its relay (waiting
+        # for the first one only let a run start before the other had discovered the
+        # driver: its first samples then never reached it, counted as lost)
+        subscribers = 2 if sim else 1
         deadline = time.monotonic() + 30
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        while pub.get_subscription_count() < subscribers and time.monotonic() < deadline:
             time.sleep(0.05)
+        matched = pub.get_subscription_count()
         time.sleep(1.5)           # the rest of discovery (the node's other endpoints)
         msgs = []
         for k in range(n):
@@ -629,6 +634,7 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
         'sent': n, 'expected_outputs': n_out, 'received': int(seen.sum()),
         'lost': int(n_out - seen.sum()), 'loss_pct': 100.0 * (n_out - seen.sum()) / n_out,
         'unmatched': unmatched, 'duplicates': duplicates,
+        'lost_where': lost_where(seen), 'subscribers_matched': [matched, subscribers],
         'achieved_rate_hz': (n - 1) / send_span if send_span > 0 else math.nan,
         'latency_median_us': stat(wire_us, np.median),
         'latency_p99_us': stat(wire_us, lambda a: np.percentile(a, 99)),
@@ -665,9 +671,28 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
             sent_wall, node_first, node_last, peer_first_rcv, peer_last_rcv)
         row['simultaneous'].update(peer=RELAY_OF + base, peer_started_first=peer_first,
                                    peer_lost=int(n_out - len(pj)))
+        peer_seen = np.zeros(n_out, dtype=bool)
+        peer_seen[pk[pj][pk[pj] < n_out]] = True
+        row['simultaneous']['peer_lost_where'] = lost_where(peer_seen)
     if traced is not None:
         row['trace'] = traced
     return row
+
+
+def lost_where(seen):
+    """Where the lost outputs of a case lie: ``leading`` (before the first one received: the
+    node had not yet discovered the driver, a start-up matter), ``trailing`` (after the last
+    one), ``inside`` (between: the run itself lost them) and ``runs`` (the number of
+    unbroken stretches of lost outputs inside).
+    """
+    seen = np.asarray(seen, dtype=bool)
+    got = np.flatnonzero(seen)
+    if not len(got):
+        return {'leading': int(len(seen)), 'trailing': 0, 'inside': 0, 'runs': 0}
+    mid = ~seen[got[0]:got[-1] + 1]
+    starts = np.flatnonzero(mid & ~np.concatenate(([False], mid[:-1])))
+    return {'leading': int(got[0]), 'trailing': int(len(seen) - 1 - got[-1]),
+            'inside': int(mid.sum()), 'runs': int(len(starts))}
 
 
 def simultaneous_stats(sent_wall, node_first, node_last, peer_first, peer_last,

@@ -206,3 +206,15 @@ def test_relay_spread_per_relay_rate_and_duration_in_run_order():
     assert math.isnan(sp[('relay', 100.0, 30.0)]['adjacent_median_us'])
     assert sp[('relay:bev_compact', 100.0, 10.0)]['runs'] == 1
     assert ('bev_compact', 100.0, 10.0) not in sp and ('relay', 1000.0, 10.0) in sp
+
+
+def test_lost_where_tells_a_late_start_from_a_loss_inside_the_run():
+    seen = np.ones(20, dtype=bool)
+    assert bnl.lost_where(seen) == {'leading': 0, 'trailing': 0, 'inside': 0, 'runs': 0}
+    seen[:5] = False                   # the first samples never reached the node
+    assert bnl.lost_where(seen) == {'leading': 5, 'trailing': 0, 'inside': 0, 'runs': 0}
+    seen[8:10] = False                 # two stretches inside the run
+    seen[12] = False
+    seen[-1] = False
+    assert bnl.lost_where(seen) == {'leading': 5, 'trailing': 1, 'inside': 3, 'runs': 2}
+    assert bnl.lost_where(np.zeros(4, dtype=bool))['leading'] == 4
