@@ -47,9 +47,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'vehicle-energy = nodes.cli.main:main',
-            'energy_estimator = nodes.estimator_node:main',
-            'can_bridge = nodes.can_bridge:main',
+            'vehicle-energy = nodes.entry:vehicle_energy',
+            'energy_estimator = nodes.entry:energy_estimator',
+            'can_bridge = nodes.entry:can_bridge',
         ],
     },
 )
