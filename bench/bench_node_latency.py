@@ -680,10 +680,11 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
 
 
 def lost_where(seen):
-    """Where the lost outputs of a case lie: ``leading`` (before the first one received: the
-    node had not yet discovered the driver, a start-up matter), ``trailing`` (after the last
-    one), ``inside`` (between: the run itself lost them) and ``runs`` (the number of
-    unbroken stretches of lost outputs inside).
+    """Where the lost outputs of a case lie (``seen``: per expected output, received or not).
+
+    ``leading``: before the first one received (the node had not yet discovered the driver,
+    a start-up matter); ``trailing``: after the last one; ``inside``: between them (the run
+    itself lost them); ``runs``: the number of unbroken stretches of lost outputs inside.
     """
     seen = np.asarray(seen, dtype=bool)
     got = np.flatnonzero(seen)
