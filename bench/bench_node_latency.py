@@ -436,6 +436,24 @@ def start_receiver(n, out_path, last_topic=None, last_n=0, poll_s=0.0, peer=''):
     return proc
 
 
+def match_times(pub, timeout_s=30.0, want=1):
+    """Wait until ``pub`` has ``want`` subscribers; seconds until it had 1, ..., ``want``.
+
+    NaN for a count not reached within ``timeout_s`` (the caller reads the count itself).
+    """
+    t0 = time.monotonic()
+    got = [math.nan] * want
+    while time.monotonic() - t0 < timeout_s:
+        c = pub.get_subscription_count()
+        for k in range(min(c, want)):
+            if math.isnan(got[k]):
+                got[k] = time.monotonic() - t0
+        if c >= want:
+            break
+        time.sleep(0.005)
+    return got
+
+
 def drive(pub, msgs, rate_hz):
     """Publish ``msgs`` at ``rate_hz`` from a thread of its own; send stamps (ns).
 
@@ -556,9 +574,7 @@ def run_case(config, rate_hz, duration_s, reliable, params=(), executor='single'
         # for the first one only let a run start before the other had discovered the
         # driver: its first samples then never reached it, counted as lost)
         subscribers = 2 if sim else 1
-        deadline = time.monotonic() + 30
-        while pub.get_subscription_count() < subscribers and time.monotonic() < deadline:
-            time.sleep(0.05)
+        match_times(pub, 30.0, subscribers)
         matched = pub.get_subscription_count()
         time.sleep(1.5)           # the rest of discovery (the node's other endpoints)
         msgs = []

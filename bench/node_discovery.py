@@ -25,21 +25,6 @@ sys.path.insert(0, str(HERE))
 import bench_node_latency as bnl  # noqa: E402
 
 
-def match_times(pub, timeout_s=10.0, want=2):
-    """Seconds until ``pub`` had 1, ..., ``want`` subscribers (NaN when not within timeout)."""
-    t0 = time.monotonic()
-    got = [np.nan] * want
-    while time.monotonic() - t0 < timeout_s:
-        c = pub.get_subscription_count()
-        for k in range(min(c, want)):
-            if np.isnan(got[k]):
-                got[k] = time.monotonic() - t0
-        if c >= want:
-            break
-        time.sleep(0.005)
-    return got
-
-
 def main(argv=None):
     """Start the node and its relay, measure ``--rounds`` new drivers, print and save."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -62,7 +47,7 @@ def main(argv=None):
                                      start_parameter_services=False)
             pub = node.create_publisher(TwistStamped, 'vehicle/speed', QoSProfile(
                 depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-            rows.append(match_times(pub))
+            rows.append(bnl.match_times(pub, 10.0, 2))
             node.destroy_node()
             rclpy.shutdown(context=ctx)
             time.sleep(0.3)

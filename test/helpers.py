@@ -357,3 +357,14 @@ def assert_fused_python_batch_equal(config, profile, n, monkeypatch):
         np.testing.assert_allclose(np.asarray(batch[key], dtype=float), got, rtol=1e-12,
                                    atol=1e-9, err_msg=key)
     return runs[0], batch
+
+
+def latency_row(config, p99, seq=0, rnd=0, rate=100.0, last=None, stalls=0, lost=0):
+    """A result row of ``bench_node_latency.run_case`` with the fields its summaries read."""
+    r = {'config': config, 'rate_hz': rate, 'executor': 'single', 'round': rnd, 'seq': seq,
+         'input_reliability': 'best_effort (default)', 'lost': lost,
+         'latency_p99_us': float(p99), 'latency_median_us': 500.0, 'driver_stalls': stalls,
+         'load_average_1min': [0.2, 0.2], 'last_topic': None}
+    if last is not None:
+        r.update(last_topic='battery/state', last_latency_p99_us=float(last))
+    return r

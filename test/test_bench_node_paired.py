@@ -14,16 +14,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'bench'))
 import bench_node_latency as bnl  # noqa: E402
-
-
-def _row(config, p99, seq, rnd=0, rate=100.0, last=None, stalls=0, lost=0):
-    r = {'config': config, 'rate_hz': rate, 'executor': 'single', 'round': rnd, 'seq': seq,
-         'input_reliability': 'best_effort (default)', 'lost': lost,
-         'latency_p99_us': float(p99), 'latency_median_us': 500.0, 'driver_stalls': stalls,
-         'load_average_1min': [0.2, 0.2], 'last_topic': None}
-    if last is not None:
-        r.update(last_topic='battery/state', last_latency_p99_us=float(last))
-    return r
+from helpers import latency_row as _row  # noqa: E402
 
 
 def _rows():

@@ -15,16 +15,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'bench'))
 import bench_node_latency as bnl  # noqa: E402
-
-
-def _row(config, p99, seq=0, rnd=0, last=None, stalls=0, rate=100.0):
-    r = {'config': config, 'rate_hz': rate, 'executor': 'single', 'round': rnd, 'seq': seq,
-         'input_reliability': 'best_effort (default)', 'lost': 0,
-         'latency_p99_us': float(p99), 'latency_median_us': 500.0, 'driver_stalls': stalls,
-         'load_average_1min': [0.2, 0.2], 'last_topic': None}
-    if last is not None:
-        r.update(last_topic='battery/state', last_latency_p99_us=float(last))
-    return r
+from helpers import latency_row as _row  # noqa: E402
 
 
 def test_relay_of_a_node_is_a_relay_and_matches_like_the_relay():
@@ -218,3 +209,16 @@ def test_lost_where_tells_a_late_start_from_a_loss_inside_the_run():
     seen[-1] = False
     assert bnl.lost_where(seen) == {'leading': 5, 'trailing': 1, 'inside': 3, 'runs': 2}
     assert bnl.lost_where(np.zeros(4, dtype=bool))['leading'] == 4
+
+
+def test_match_times_waits_for_every_subscriber_and_times_each():
+    class Pub:
+        counts = iter([0, 0, 1, 1, 1, 2])
+
+        def get_subscription_count(self):
+            return next(self.counts, 2)
+    got = bnl.match_times(Pub(), timeout_s=5.0, want=2)
+    assert 0 < got[0] < got[1] < 5.0
+    never = bnl.match_times(type('P', (), {'get_subscription_count': lambda self: 1})(),
+                            timeout_s=0.05, want=2)
+    assert never[0] >= 0 and math.isnan(never[1])
