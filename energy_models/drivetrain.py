@@ -93,6 +93,17 @@ CONVERTER_MAX_SLIP = 0.5     # (T1) beyond the coupling range: the clip
 
 
 @jitable
+def coupling_slip(turbine_torque_nm, stall_over_turbine_speed, stall_torque_nm, slip_factor):
+    """κ (T_t/T_s) (ω_s/ω_t)² of (T1), unclipped and unguarded: floats or arrays alike.
+
+    The one expression of the slip, shared by :func:`converter_slip` (one interval, the
+    kernels) and :func:`converter_efficiency` (arrays, the element-wise chain).
+    """
+    r = stall_over_turbine_speed
+    return slip_factor * turbine_torque_nm / stall_torque_nm * r * r
+
+
+@jitable
 def converter_slip(turbine_torque_nm, turbine_speed_radps, stall_torque_nm, stall_speed_radps,
                    slip_factor):
     """Slip s of an open torque converter in its coupling range (T1) [-], floats.
@@ -115,8 +126,8 @@ def converter_slip(turbine_torque_nm, turbine_speed_radps, stall_torque_nm, stal
     if not (slip_factor > 0.0 and turbine_torque_nm > 0.0 and turbine_speed_radps > 0.0
             and stall_torque_nm > 0.0):
         return 0.0
-    r = stall_speed_radps / turbine_speed_radps
-    s = slip_factor * turbine_torque_nm / stall_torque_nm * r * r
+    s = coupling_slip(turbine_torque_nm, stall_speed_radps / turbine_speed_radps,
+                      stall_torque_nm, slip_factor)
     return CONVERTER_MAX_SLIP if s > CONVERTER_MAX_SLIP else s
 
 
@@ -157,7 +168,8 @@ def converter_efficiency(force_n, speed_mps, ratio, wheel_radius_m, efficiency, 
     w_t = ratio * v / wheel_radius_m
     t_t = f * wheel_radius_m * (1.0 / efficiency) / ratio
     r = stall_speed_radps / xp.where(w_t > 0, w_t, 1.0)
-    s = xp.where((t_t > 0) & (w_t > 0), slip_factor * t_t / stall_torque_nm * r * r, 0.0)
+    s = xp.where((t_t > 0) & (w_t > 0), coupling_slip(t_t, r, stall_torque_nm, slip_factor),
+                 0.0)
     s = xp.where(s > CONVERTER_MAX_SLIP, CONVERTER_MAX_SLIP, s)
     slipping = xp.where(w_t < launch_speed_radps, efficiency, efficiency * (1.0 - s))
     open_traction = (v < lockup_speed_mps) & (v > 0) & (f > 0)
