@@ -15,6 +15,7 @@ module can mount further subcommands: when ``nodes.rides.validation`` exists and
 """
 import importlib
 import json
+import math
 from pathlib import Path
 
 from nodes.cli.args import add_commands
@@ -58,6 +59,10 @@ def register(subparsers):
                            help='also the floor no spec-sheet model can go below: the '
                                 'test-retest scatter and the spec twins of the list '
                                 '(nodes.validation.floor)')
+            q.add_argument('--information', action='store_true',
+                           help='also what the specifications can tell: corrections learned '
+                                'from other vehicles, kept out of the vehicle\'s engine '
+                                'family, model or make (nodes.validation.information)')
             q.add_argument('--limit', type=int, default=0, metavar='N',
                            help='the first N vehicles of the list only')
         q.set_defaults(func=_list_command(name))
@@ -94,7 +99,7 @@ def _list_command(name):
     def run(args):
         from nodes.validation import report
         _check_png(args.plot)
-        listed = nogeo = family_text = fam = floor_text = None
+        listed = nogeo = family_text = fam = floor_text = info = None
         selection = _raw_selection(args.raw_list, name)
         if name == 'epa':
             from nodes.validation import epa
@@ -114,6 +119,11 @@ def _list_command(name):
                 family_text = text.split('\n', 2)[2]
                 from nodes.validation import family
                 fam = family.summary(cal)
+            if args.information:
+                if len(rows) < 2:
+                    raise CliError(f'--information: {len(rows)} vehicle(s); needs a training '
+                                   'and a held-out one (--limit 2 or more)')
+                info = report.information_rows(rows, records, epa.spec_table(specs))
             if args.floor:
                 from nodes.validation import rawlist
                 floor_text, floor_summary = _floor(
@@ -143,6 +153,11 @@ def _list_command(name):
             s['family_calibration'] = {k: {'mean_abs': v[0], 'n': v[1]} for k, v in fam.items()}
         if floor_text is not None:
             s['floor'] = floor_summary
+        if info is not None:
+            s['information'] = [{'correction': c, 'scored': n,
+                                 'before': None if math.isnan(b) else b,
+                                 'after': None if math.isnan(a) else a}
+                                for c, n, b, a in info]
         joined = None
         if name == 'epa' and specs != ():
             joined = sum(1 for r in records if r.get('spec_line'))
@@ -191,6 +206,11 @@ def _list_command(name):
                       family_text, sep='\n\n')
             if floor_text:
                 print('', floor_text, sep='\n')
+            if info is not None:
+                print('\nwhat the specifications can tell (mean |error| over both cycles of '
+                      'the vehicles scored)')
+                for c, n, b, a in info:
+                    print(f'  {c}: {n} scored, {report._pct(b)} -> {report._pct(a)}')
             if name == 'bev':
                 for row, why in report.bev_excluded(rows):
                     print(f"excluded {row['make']} {row['model']} "
