@@ -250,3 +250,115 @@ def test_validate_epa_cli_family_calibration(capsys):
     assert main(['validate', 'epa', '--limit', '30', '--no-specs',
                  '--family-calibration']) == 0
     assert 'not specs' in capsys.readouterr().out
+
+
+def _records_by_hand(rows, errs):
+    """Records of rows with given (city, highway) errors, even rows training."""
+    out = []
+    for i, (r, (c, h)) in enumerate(zip(rows, errs)):
+        out.append({'split': 'training' if i % 2 == 0 else 'held-out',
+                    'udds_pred': 30.0 * (1 + c), 'udds_meas': 30.0, 'udds_err': c,
+                    'hwfet_pred': 40.0 * (1 + h), 'hwfet_meas': 40.0, 'hwfet_err': h})
+    return out
+
+
+def test_engine_factor_table_round_trip_and_carried_to_another_list(tmp_path):
+    table = engine_specs.load_table()
+    src = epa.load_rows()
+    camry = [r for r in src if 'CAMRY' in r['model'].upper() and r['displacement_l'] == '2.487']
+    other = next(r for r in src if r['make'] == 'Porsche')
+    unlisted = dict(other, make='NOBODY', displacement_l='1.234')     # no spec line
+    rows = camry[:2] + [other, unlisted]
+    recs = _records_by_hand(rows, [(0.08, 0.08), (0.0, 0.0), (-0.1, -0.1), (0.05, 0.05)])
+    lines = family.factor_table_lines(rows, recs, table)          # all splits
+    assert [ln['kind'] for ln in lines] == ['engine', 'line', 'line']    # NOBODY first
+    path = tmp_path / 'factors.csv'
+    family.write_factor_table(path, lines)
+    with pytest.raises(FileExistsError):
+        family.write_factor_table(path, lines)                    # never overwritten
+    back = family.load_factor_table(path)
+    key = family.family_key(camry[0], table)
+    # the two Camrys: fuel per distance ratios 1/1.08 and 1 on both cycles
+    assert back[key] == (pytest.approx(1 / 1.08 ** 0.5, abs=1e-4), 2)
+    assert back[family.family_key(unlisted, table)][1] == 1
+    # another year's list: a new configuration of the same engine gets the factor
+    new = dict(camry[0], model='Camry XSE', configuration='9')
+    cal = family.calibrated_records([new], _records_by_hand([new], [(0.04, 0.04)]), table,
+                                    back)[0]
+    assert cal['family_sibling']
+    assert cal['udds_err'] == pytest.approx(1.04 * back[key][0] - 1)
+
+
+def test_engine_factor_table_rejects_bad_lines(tmp_path):
+    from energy_models.params import ConfigError
+    head = ','.join(family.FACTOR_COLUMNS)
+    good = 'line,TOYOTA,,2.5,4,,,A25A,1.02,3'
+    for body, match in ((good.replace('line,', 'bogus,'), 'kind'),
+                        (good.replace('1.02', '2.5'), 'efficiency_factor'),
+                        (good.replace('1.02', 'x'), 'not a number'),
+                        (good.replace('TOYOTA', ''), 'make and displacement_l'),
+                        (good + '\n' + good, 'the same family as an earlier line')):
+        path = tmp_path / 'bad.csv'
+        path.write_text(head + '\n' + body + '\n')
+        with pytest.raises(ConfigError, match=match) as info:
+            family.load_factor_table(path)
+        assert 'bad.csv line' in str(info.value)
+    path.write_text('kind,make\nline,TOYOTA\n')
+    with pytest.raises(ConfigError, match='missing columns'):
+        family.load_factor_table(path)
+
+
+def test_shipped_engine_factors_are_those_of_the_shipped_model():
+    """The shipped table is the fit of the current model on every 2022 vehicle.
+
+    Fails when the model changed and config/validation/engine_factors.csv was not rebuilt
+    (`vehicle-energy validate epa --write-engine-factors NEW.csv`, then replace it).
+    """
+    from nodes.validation import report
+    rows = epa.load_rows()
+    table = epa.spec_table()
+    recs = report.epa_records(rows, table)
+    fit = family.family_factors(rows, recs, table, ('training', 'held-out'))
+    shipped = family.load_factor_table()
+    assert set(shipped) == set(fit)
+    assert max(abs(shipped[k][0] - fit[k][0]) for k in fit) < 6e-5        # 4 decimals
+    assert all(shipped[k][1] == fit[k][1] for k in fit)
+    # fitted on the training half and applied through a table, the held-out figures are
+    # the family calibration's
+    half = family.factor_table_lines(rows, recs, table, ('training',))
+    cal_t = family.calibrated_records(rows, recs, table, _as_factors(half))
+    cal = family.calibrated_records(rows, recs, table)
+    held = [i for i, r in enumerate(recs) if r['split'] == 'held-out']
+    assert [cal_t[i]['family_sibling'] for i in held] == [cal[i]['family_sibling'] for i in held]
+    assert max(abs(cal_t[i]['udds_err'] - cal[i]['udds_err']) for i in held) < 1e-4
+
+
+def _as_factors(lines):
+    """The factors of table lines as read back from a file."""
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / 'f.csv'
+        family.write_factor_table(path, lines)
+        return family.load_factor_table(path)
+
+
+def test_validate_epa_cli_engine_factors(tmp_path, capsys):
+    import json
+    from nodes.cli.main import main
+    out = tmp_path / 'f.csv'
+    assert main(['validate', 'epa', '--limit', '40', '--json', '--write-engine-factors',
+                 str(out), '--engine-factors', str(out)]) == 0
+    f = json.loads(capsys.readouterr().out)['engine_factors']
+    assert f['written']['families'] == len(family.load_factor_table(out))
+    assert f['joined'] == f['vehicles'] == 40 and not f['in_sample']
+    assert f['joined_after'] < f['joined_before']          # in-sample on its own list
+    assert main(['validate', 'epa', '--limit', '40', '--write-engine-factors', str(out)]) == 2
+    assert 'exists; not overwritten' in capsys.readouterr().err
+    assert main(['validate', 'epa', '--limit', '5', '--no-specs', '--engine-factors']) == 2
+    assert 'drop --no-specs' in capsys.readouterr().err
+    assert main(['validate', 'epa', '--limit', '5', '--engine-factors',
+                 str(tmp_path / 'none.csv')]) == 2
+    assert 'no such file' in capsys.readouterr().err
+    assert main(['validate', 'epa', '--limit', '6', '--engine-factors']) == 0
+    text = capsys.readouterr().out
+    assert 'in-sample: fitted on this list' in text and '6 of 6 vehicles joined' in text

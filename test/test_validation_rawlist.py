@@ -387,6 +387,8 @@ def test_section_of_another_model_year(tmp_path, capsys):
     assert len(rec['gasoline']) == 5 and len(rec['bev']) == 2
     assert '| gasoline, 2019 list, with the engine spec table | 5 | 5 |' in text
     assert '| gasoline, 2019 list, its columns alone | 5 | 5 |' in text
+    assert '| gasoline, 2019 list, with the spec table and the 2022 engine factors (measured ' \
+        'tests; 0 vehicles joined) | 5 | 5 |' in text      # no 2022 engine family in it
     assert '| battery-electric, 2019 list | 2 | 2 |' in text
     assert 'joins 0 of 5 vehicles' in text
     assert '**Model year 2019, with the spec table: by transmission**' in text

@@ -59,6 +59,16 @@ def register(subparsers):
                            help='also the floor no spec-sheet model can go below: the '
                                 'test-retest scatter and the spec twins of the list '
                                 '(nodes.validation.floor)')
+            q.add_argument('--engine-factors', nargs='?', const='shipped', default='',
+                           metavar='TABLE.csv',
+                           help='also the vehicles whose engine family has a line of an '
+                                'engine factor table (default: the shipped '
+                                'config/validation/engine_factors.csv, fitted on the measured '
+                                'tests of the 2022 list) with its efficiency factor applied '
+                                '(measured data, not specs)')
+            q.add_argument('--write-engine-factors', default='', metavar='NEW.csv',
+                           help='fit one efficiency factor per engine family on every vehicle '
+                                'of the list and write the table to a new file')
             q.add_argument('--information', action='store_true',
                            help='also what the specifications can tell: corrections learned '
                                 'from other vehicles, kept out of the vehicle\'s engine '
@@ -99,7 +109,7 @@ def _list_command(name):
     def run(args):
         from nodes.validation import report
         _check_png(args.plot)
-        listed = nogeo = family_text = fam = floor_text = info = None
+        listed = nogeo = family_text = fam = floor_text = info = factors = None
         selection = _raw_selection(args.raw_list, name)
         if name == 'epa':
             from nodes.validation import epa
@@ -119,6 +129,8 @@ def _list_command(name):
                 family_text = text.split('\n', 2)[2]
                 from nodes.validation import family
                 fam = family.summary(cal)
+            if args.engine_factors or args.write_engine_factors:
+                factors = _engine_factors(args, rows, records, epa.spec_table(specs))
             if args.information:
                 if len(rows) < 2:
                     raise CliError(f'--information: {len(rows)} vehicle(s); needs a training '
@@ -153,6 +165,8 @@ def _list_command(name):
             s['family_calibration'] = {k: {'mean_abs': v[0], 'n': v[1]} for k, v in fam.items()}
         if floor_text is not None:
             s['floor'] = floor_summary
+        if factors is not None:
+            s['engine_factors'] = factors
         if info is not None:
             s['information'] = [{'correction': c, 'scored': n,
                                  'before': None if math.isnan(b) else b,
@@ -206,6 +220,8 @@ def _list_command(name):
                       family_text, sep='\n\n')
             if floor_text:
                 print('', floor_text, sep='\n')
+            if factors is not None:
+                print('', _engine_factor_text(factors), sep='\n')
             if info is not None:
                 print('\nwhat the specifications can tell (mean |error| over both cycles of '
                       'the vehicles scored)')
@@ -230,6 +246,78 @@ def _hev_balance(cs):
         'correction; the fuel is then corrected by ζ_ref ΔE_b)'
         for c, v in cs.items()) + '\nHWFET mean error without the correction: ' \
         f"{100 * cs['hwfet']['uncorrected_mean']:+.1f} %"
+
+
+def _engine_factors(args, rows, records, table):
+    """``--engine-factors`` / ``--write-engine-factors`` of ``validate epa``: a JSON dict.
+
+    Writing fits one factor per family on every vehicle of ``rows`` and refuses an existing
+    file; applying joins the table's families (:func:`nodes.validation.family.
+    calibrated_records` with the table's factors) and compares the joined vehicles' errors.
+    """
+    from energy_models.params import ConfigError
+    from nodes.validation import family, report
+    out = {}
+    if args.write_engine_factors:
+        lines = family.factor_table_lines(rows, records, table)
+        try:
+            family.write_factor_table(args.write_engine_factors, lines)
+        except FileExistsError:
+            raise CliError(f'--write-engine-factors {args.write_engine_factors}: exists; '
+                           'not overwritten (give a new file)') from None
+        except OSError as exc:
+            raise CliError(f'--write-engine-factors {args.write_engine_factors}: '
+                           f'{exc.strerror or exc}') from None
+        out['written'] = {'path': args.write_engine_factors, 'families': len(lines)}
+    if args.engine_factors:
+        path = None if args.engine_factors == 'shipped' else args.engine_factors
+        if path is None and (args.no_specs or args.no_geometry):
+            raise CliError('--engine-factors: the shipped factors are of the model with the '
+                           'engine spec table and its geometry; drop --no-specs/--no-geometry '
+                           'or give a table fitted with them (--write-engine-factors)')
+        if path is not None and not Path(path).is_file():
+            raise CliError(f'--engine-factors {path}: no such file')
+        try:
+            table_f = family.load_factor_table(path)
+        except ConfigError as exc:
+            raise CliError(str(exc)) from None
+        cal = family.calibrated_records(rows, records, table, table_f)
+        ok = [(r, c) for r, c in zip(records, cal) if 'udds_err' in r]
+        joined = [(r, c) for r, c in ok if c['family_sibling']]
+        shipped = Path('config', 'validation', family.FACTOR_TABLE.name)
+        out.update(table=str(path or shipped),
+                   in_sample=not args.raw_list and path is None,
+                   vehicles=len(ok), joined=len(joined),
+                   joined_before=report._mean_abs(_errs(r for r, _ in joined)),
+                   joined_after=report._mean_abs(_errs(c for _, c in joined)),
+                   all_before=report._mean_abs(_errs(r for r, _ in ok)),
+                   all_after=report._mean_abs(_errs(c for _, c in ok)))
+        for k in ('joined_before', 'joined_after', 'all_before', 'all_after'):
+            out[k] = None if math.isnan(out[k]) else out[k]
+    return out
+
+
+def _errs(recs):
+    """Both cycles' errors of records."""
+    return [r[f'{c}_err'] for r in recs for c in ('udds', 'hwfet')]
+
+
+def _engine_factor_text(f):
+    """The lines ``validate epa`` prints for :func:`_engine_factors`."""
+    lines = []
+    if 'written' in f:
+        lines.append(f"engine factor table: {f['written']['families']} families written to "
+                     f"{f['written']['path']}")
+    if 'joined' in f:
+        def pct(x):
+            return '-' if x is None else f'{100 * x:.2f} %'
+        lines.append(
+            f"engine factor table {f['table']} (measured tests, not specs"
+            + ('; in-sample: fitted on this list' if f['in_sample'] else '') + f"): "
+            f"{f['joined']} of {f['vehicles']} vehicles joined; mean |error| over both cycles "
+            f"of those {pct(f['joined_before'])} -> {pct(f['joined_after'])}, of all "
+            f"{pct(f['all_before'])} -> {pct(f['all_after'])}")
+    return '\n'.join(lines)
 
 
 def _floor(rows, records, table, geometry, whole, repeats):

@@ -682,7 +682,11 @@ def family_section(rows, gas, table):
              'measured tests; a user with measured tests of the vehicle (bundled cycles or '
              'driven traces with the measured L/100 km) gets the factor as a config fragment '
              'from `nodes.validation.family.calibrate_vehicle`, or from '
-             '`fit_efficiency_factor` on predicted and measured fuel of siblings.', '',
+             '`fit_efficiency_factor` on predicted and measured fuel of siblings. The factors '
+             'fitted on all the list\'s vehicles are shipped as '
+             '`config/validation/engine_factors.csv` for the vehicles of other lists and '
+             'users\' vehicles with the same engines (`--engine-factors`; provenance in '
+             '`config/validation/README.md`).', '',
              '| rows | n | spec-only mean abs, both cycles | family-calibrated |',
              '|---|---|---|---|']
     for key, label in (('held_out', 'held-out half'),
@@ -870,7 +874,13 @@ def list_sections(path, worst=10):
            f'{len(bev_sel.rows)} vehicles selected.', '',
            '| powertrain | vehicles | representable | mean abs, both cycles | city mean | '
            'highway mean | p90 abs | worst |', '|---|---|---|---|---|---|---|---|']
+    gas_f = family.calibrated_records(gas_sel.rows, gas, epa.spec_table(),
+                                      family.load_factor_table()) if gas else []
+    n_f = sum(1 for r in gas_f if r['family_sibling'] and 'udds_err' in r)
+    sample = ', in-sample' if year == '2022' else ''
     for label, recs in ((f'gasoline, {year} list, with the engine spec table', gas),
+                        (f'gasoline, {year} list, with the spec table and the 2022 engine '
+                         f'factors (measured tests{sample}; {n_f} vehicles joined)', gas_f),
                         (f'gasoline, {year} list, its columns alone', gas_list),
                         (f'battery-electric, {year} list', ev)):
         sm = summary(recs)
