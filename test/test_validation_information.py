@@ -110,3 +110,28 @@ def test_validate_epa_cli_information(capsys):
     assert out['information'][-1]['scored'] == 0 and out['information'][-1]['after'] is None
     assert main(['validate', 'epa', '--limit', '1', '--information']) == 2
     assert '--information: 1 vehicle(s)' in capsys.readouterr().err
+
+
+def test_geometry_columns_fill_empty_fields_and_flag_them():
+    rows = epa.load_rows()[:60]
+    table = epa.spec_table()
+    cols = report.geometry_columns(rows, table)
+    assert cols and all(len(c) == 60 and np.all(np.isfinite(c)) for c in cols)
+    assert all(np.ptp(c) > 0 for c in cols)          # constant columns dropped
+    # a row without a spec line: every field empty, the flags set, the values the medians
+    lone = dict(rows[0], make='NOBODY')
+    with_lone = report.geometry_columns(rows + [lone], table)
+    assert len(with_lone) >= len(cols)
+    flags = [c for c in with_lone if set(np.unique(c)) <= {0.0, 1.0}]
+    assert any(c[-1] == 1.0 for c in flags)
+
+
+def test_ridge_penalty_shrinks_the_correction_to_the_mean():
+    x, g, offset, _ = _groups()
+    err = np.column_stack([0.03 * x[:, 0] + 0.01, 0.01 + 0 * x[:, 0]])
+    b, exact = information.leave_group_out_linear(x, err, g)
+    _, mild = information.leave_group_out_linear(x, err, g, ridge=1.0)
+    _, huge = information.leave_group_out_linear(x, err, g, ridge=1e9)
+    assert exact < 1e-12 < mild < huge
+    # an infinite penalty leaves the constant: the mean error of the other groups
+    assert huge == pytest.approx(np.abs(err - err.mean(axis=0)).mean(), rel=0.05)

@@ -80,22 +80,27 @@ def neighbour_error(x, err, train, groups=None, k=1):
             int(len(hi)))
 
 
-def leave_group_out_linear(x, err, groups):
+def leave_group_out_linear(x, err, groups, ridge=0.0):
     """Mean |error| before and after a linear correction fitted without the vehicle's group.
 
     For each group, least squares of each cycle's error on the columns ``x`` plus a constant
-    over the vehicles of all other groups, applied to the group's own vehicles. Returns
+    over the vehicles of all other groups, applied to the group's own vehicles; ``ridge`` > 0
+    adds the penalty ridge × |b|² on the column coefficients (not the constant). Returns
     (before, after) over all vehicles and cycles.
     """
     x, err = np.asarray(x, float), np.asarray(err, float)
     a = np.column_stack([np.ones(len(x)), x])
+    penalty = ridge * np.diag([0.0] + [1.0] * x.shape[1])
     code = _codes(groups)
     pred = np.zeros_like(err)
     for g in np.unique(code):
         own = code == g
         if own.all():
             continue                       # one group: nothing to learn from
-        b = np.linalg.lstsq(a[~own], err[~own], rcond=None)[0]
+        if ridge > 0:
+            b = np.linalg.solve(a[~own].T @ a[~own] + penalty, a[~own].T @ err[~own])
+        else:
+            b = np.linalg.lstsq(a[~own], err[~own], rcond=None)[0]
         pred[own] = a[own] @ b
     return float(np.abs(err).mean()), float(np.abs(err - pred).mean())
 

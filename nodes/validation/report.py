@@ -231,6 +231,41 @@ def spec_columns(rows, table):
     return [_std(cr), boosted * 1.0] + flags
 
 
+def geometry_columns(rows, table):
+    """Per-row columns of the spec table's geometry, ratings and technology (standardised).
+
+    Stroke, bore/stroke, rated-power speed, peak torque per litre and its speed range,
+    redline (an empty field: the median of the rows that give it, and a 0/1 column per
+    field saying it was empty), direct and dual injection, OHV and SOHC valve trains, a 48 V
+    starter-generator (0/1): the inputs of (W7)-(W9) and (W11) and the one the model does
+    not read (injection).
+    """
+    specs = [engine_specs.engine_spec(r, table) for r in rows]
+    disp = _column(rows, 'displacement_l')
+
+    def field(values):
+        v = np.array([np.nan if x is None else float(x) for x in values])
+        empty = np.isnan(v)
+        if empty.all():
+            return [np.zeros(len(v))]
+        v[empty] = np.median(v[~empty])
+        return [_std(v)] + ([empty * 1.0] if empty.any() else [])
+    bore = [s.get('bore_mm') for s in specs]
+    stroke = [s.get('stroke_mm') for s in specs]
+    torque = [s.get('peak_torque_nm') for s in specs]
+    cols = field(stroke)
+    cols += field([b / st if b and st else None for b, st in zip(bore, stroke)])[:1]
+    cols += field([s.get('rated_power_rpm') for s in specs])
+    cols += field([t / d if t and d else None for t, d in zip(torque, disp)])
+    for key in ('peak_torque_rpm_low', 'peak_torque_rpm_high', 'redline_rpm'):
+        cols += field([s.get(key) for s in specs])
+    cols += [np.array([s.get(key, '') == v for s in specs]) * 1.0
+             for key, v in (('injection', 'di'), ('injection', 'dual'), ('valvetrain', 'ohv'),
+                            ('valvetrain', 'sohc'))]
+    cols.append(np.array([bool(engine_specs.mild_hybrid(s)) for s in specs]) * 1.0)
+    return [c for c in cols if np.ptp(c) > 0]
+
+
 def feature_bound(rows, records, table=()):
     """:func:`linear_bound` of the gasoline errors on the list columns the model uses.
 
@@ -698,16 +733,20 @@ def family_section(rows, gas, table):
     return '\n'.join(lines), cal
 
 
+RIDGE_GRID = (1.0, 10.0, 100.0, 1000.0, 3000.0, 10000.0)   # penalties on standardised columns
+
+
 def information_rows(rows, gas, table):
     """The corrections of :func:`information_section`: (label, scored, before, after) each.
 
-    Input columns: :func:`feature_columns` with the spec ``table``; neighbours and the
+    Input columns: :func:`feature_columns` and :func:`geometry_columns` of the spec
+    ``table`` (every input the model reads from the list and the table); neighbours and the
     training-half fits learn from the training half and score the held-out half; the
     leave-family-out fit scores every vehicle.
     """
     pairs = [(r, x) for r, x in zip(rows, gas) if 'udds_err' in x]
     rs, recs = [r for r, _ in pairs], [x for _, x in pairs]
-    x = np.column_stack(feature_columns(rs, table))
+    x = np.column_stack(feature_columns(rs, table) + geometry_columns(rs, table))
     err = np.array([[r['udds_err'], r['hwfet_err']] for r in recs])
     train = np.array([r['split'] == 'training' for r in recs])
     keys = {lv: information.group_keys(rs, table, lv) for lv in ('family', 'model', 'make')}
@@ -728,6 +767,10 @@ def information_rows(rows, gas, table):
     b, a = information.leave_group_out_linear(x, err, keys['family'])
     out.append(('linear on the columns, each engine family fitted on the others (all rows)',
                 len(x), b, a))
+    ridge = min((information.leave_group_out_linear(x, err, keys['family'], lam)[1], lam)
+                for lam in RIDGE_GRID)
+    out.append((f'the same, ridge-penalised, the best of {len(RIDGE_GRID)} penalties chosen on '
+                f'this result (λ = {ridge[1]:g})', len(x), b, ridge[0]))
     idx, before, after = information.sibling_factor_errors(err, train, keys['family'],
                                                            keys['model'])
     out.append(('measured tests of other models with the same engine (W10)', len(idx),
@@ -757,8 +800,10 @@ def information_section(rows, gas, table):
     lines = ['## What the specifications can tell: corrections that may not see the group', '',
              'Each row corrects the spec-sheet model\'s errors with what other vehicles teach '
              '(`nodes.validation.information`): their errors copied from the nearest in the '
-             'input columns (those of the linear correction above, with the spec table, '
-             'standardised), a linear correction on those columns, or the family '
+             'input columns (those of the linear correction above and the spec table\'s '
+             'geometry, ratings, injection, valve train and 48 V columns: every input the '
+             'model reads, and injection, which it does not; standardised), a linear '
+             'correction on those columns, or the family '
              'efficiency factor of measured tests. A row that may not see the vehicle\'s own '
              'group (engine family: its spec table line, else make, displacement and '
              'cylinders; model: make and the first word of the model name) shows what the '
@@ -774,6 +819,7 @@ def information_section(rows, gas, table):
     mod5 = lab['nearest 5, other models only']
     lof = lab['linear on the columns, each engine family fitted on the others (all rows)']
     sib = lab['measured tests of other models with the same engine (W10)']
+    rid = next(v for k, v in lab.items() if k.startswith('the same, ridge-penalised'))
     lines += ['', '**Reading.** What lowers the error is knowing the vehicle\'s own group: the '
               'nearest vehicle of any family (mostly another configuration of the same car), '
               'measured tests of siblings, and, less, vehicles of other models with the same '
@@ -782,7 +828,8 @@ def information_section(rows, gas, table):
               'have one). Kept out of the vehicle\'s engine family, the nearest neighbours '
               f'leave {_pct(fam5[1])} (5) and {_pct(fam15[1])} (15) against {_pct(fam5[0])} '
               'before, and the linear correction fitted on the other families '
-              f'{_pct(lof[1])} against {_pct(lof[0])}: what the model leaves is a property of '
+              f'{_pct(lof[1])} against {_pct(lof[0])} ({_pct(rid[1])} ridge-penalised, with '
+              'the penalty chosen in its favour): what the model leaves is a property of '
               'the engine family and the vehicle (the maker\'s calibration, its test '
               'choices) that the specification inputs do not carry, not a spread the model '
               'could still remove from them. A spec-sheet estimate of a vehicle whose engine '
