@@ -893,8 +893,10 @@ def other_years_note(n_gas, n_bev):
             'figures of this page. Another year\'s list is the out-of-sample test of the '
             'method (vehicles and engines not seen in tuning): `vehicle-energy validate all '
             '--list RAW.csv --write PAGE.md` adds its section ("Model year N, not used in '
-            'tuning": both powertrains with and without the spec table, by class and '
-            'transmission, the worst). None is shipped, as no public package carries one '
+            'tuning": both powertrains with and without the spec table, the gasoline '
+            'vehicles also with the 2022 engine factor table applied to the engine families '
+            'it has (measured tests, a row of its own), by class and transmission, the '
+            'worst). None is shipped, as no public package carries one '
             '(`config/validation/README.md`).')
 
 
