@@ -130,7 +130,8 @@ def _list_command(name):
                 from nodes.validation import family
                 fam = family.summary(cal)
             if args.engine_factors or args.write_engine_factors:
-                factors = _engine_factors(args, rows, records, epa.spec_table(specs))
+                factors = _engine_factors(args, rows, records, epa.spec_table(specs),
+                                          selection)
             if args.information:
                 if len(rows) < 2:
                     raise CliError(f'--information: {len(rows)} vehicle(s); needs a training '
@@ -226,7 +227,7 @@ def _list_command(name):
                 print('\nwhat the specifications can tell (mean |error| over both cycles of '
                       'the vehicles scored)')
                 for c, n, b, a in info:
-                    print(f'  {c}: {n} scored, {report._pct(b)} -> {report._pct(a)}')
+                    print(f'  {c}: {n} scored, {report.pct_text(b)} -> {report.pct_text(a)}')
             if name == 'bev':
                 for row, why in report.bev_excluded(rows):
                     print(f"excluded {row['make']} {row['model']} "
@@ -248,12 +249,13 @@ def _hev_balance(cs):
         f"{100 * cs['hwfet']['uncorrected_mean']:+.1f} %"
 
 
-def _engine_factors(args, rows, records, table):
+def _engine_factors(args, rows, records, table, selection):
     """``--engine-factors`` / ``--write-engine-factors`` of ``validate epa``: a JSON dict.
 
     Writing fits one factor per family on every vehicle of ``rows`` and refuses an existing
     file; applying joins the table's families (:func:`nodes.validation.family.
-    calibrated_records` with the table's factors) and compares the joined vehicles' errors.
+    calibrated_records` with the table's factors) and compares the joined vehicles' errors;
+    ``selection``: the raw list's (``--list``), None for the shipped 2022 subset.
     """
     from energy_models.params import ConfigError
     from nodes.validation import family, report
@@ -286,12 +288,13 @@ def _engine_factors(args, rows, records, table):
         joined = [(r, c) for r, c in ok if c['family_sibling']]
         shipped = Path('config', 'validation', family.FACTOR_TABLE.name)
         out.update(table=str(path or shipped),
-                   in_sample=not args.raw_list and path is None,
+                   in_sample=path is None and (selection is None
+                                               or selection.model_year == '2022'),
                    vehicles=len(ok), joined=len(joined),
-                   joined_before=report._mean_abs(_errs(r for r, _ in joined)),
-                   joined_after=report._mean_abs(_errs(c for _, c in joined)),
-                   all_before=report._mean_abs(_errs(r for r, _ in ok)),
-                   all_after=report._mean_abs(_errs(c for _, c in ok)))
+                   joined_before=report.mean_abs_or_nan(_errs(r for r, _ in joined)),
+                   joined_after=report.mean_abs_or_nan(_errs(c for _, c in joined)),
+                   all_before=report.mean_abs_or_nan(_errs(r for r, _ in ok)),
+                   all_after=report.mean_abs_or_nan(_errs(c for _, c in ok)))
         for k in ('joined_before', 'joined_after', 'all_before', 'all_after'):
             out[k] = None if math.isnan(out[k]) else out[k]
     return out
@@ -304,13 +307,14 @@ def _errs(recs):
 
 def _engine_factor_text(f):
     """The lines ``validate epa`` prints for :func:`_engine_factors`."""
+    from nodes.validation import report
     lines = []
     if 'written' in f:
         lines.append(f"engine factor table: {f['written']['families']} families written to "
                      f"{f['written']['path']}")
     if 'joined' in f:
         def pct(x):
-            return '-' if x is None else f'{100 * x:.2f} %'
+            return report.pct_text(math.nan if x is None else x)
         lines.append(
             f"engine factor table {f['table']} (measured tests, not specs"
             + ('; in-sample: fitted on this list' if f['in_sample'] else '') + f"): "

@@ -774,21 +774,21 @@ def information_rows(rows, gas, table):
     idx, before, after = information.sibling_factor_errors(err, train, keys['family'],
                                                            keys['model'])
     out.append(('measured tests of other models with the same engine (W10)', len(idx),
-                _mean_abs(before), _mean_abs(after)))
+                mean_abs_or_nan(before), mean_abs_or_nan(after)))
     cal = family.calibrated_records(rs, recs, table)
     held = [(r, c) for r, c in zip(recs, cal) if r['split'] == 'held-out' and c['family_sibling']]
     out.append(('measured tests of any training sibling, same model included (W10)', len(held),
-                _mean_abs([r[f'{c}_err'] for r, _ in held for c in ('udds', 'hwfet')]),
-                _mean_abs([c[f'{y}_err'] for _, c in held for y in ('udds', 'hwfet')])))
+                mean_abs_or_nan([r[f'{c}_err'] for r, _ in held for c in ('udds', 'hwfet')]),
+                mean_abs_or_nan([c[f'{y}_err'] for _, c in held for y in ('udds', 'hwfet')])))
     return out
 
 
-def _pct(x):
+def pct_text(x):
     """A fraction as '1.23 %', '-' for NaN (nothing scored)."""
     return '-' if math.isnan(x) else f'{100 * x:.2f} %'
 
 
-def _mean_abs(values):
+def mean_abs_or_nan(values):
     """Mean |value|, NaN for none (a row with no vehicle scored: printed as such)."""
     a = np.abs(np.asarray(values, dtype=float))
     return float(a.mean()) if a.size else math.nan
@@ -812,7 +812,7 @@ def information_section(rows, gas, table):
              '| correction learned from other vehicles | scored | before | after |',
              '|---|---|---|---|']
     for label, n, b, a in res:
-        lines.append(f'| {label} | {n} | {_pct(b)} | {_pct(a)} |')
+        lines.append(f'| {label} | {n} | {pct_text(b)} | {pct_text(a)} |')
     lab = {label: (b, a) for label, _, b, a in res}
     fam5 = lab['nearest 5, other engine families only']
     fam15 = lab['nearest 15, other engine families only']
@@ -820,16 +820,17 @@ def information_section(rows, gas, table):
     lof = lab['linear on the columns, each engine family fitted on the others (all rows)']
     sib = lab['measured tests of other models with the same engine (W10)']
     rid = next(v for k, v in lab.items() if k.startswith('the same, ridge-penalised'))
+    p = pct_text
     lines += ['', '**Reading.** What lowers the error is knowing the vehicle\'s own group: the '
               'nearest vehicle of any family (mostly another configuration of the same car), '
               'measured tests of siblings, and, less, vehicles of other models with the same '
-              f'engine (nearest 5 of other models: {_pct(mod5[1])}; the family factor of '
-              f'other models\' tests: {_pct(sib[0])} → {_pct(sib[1])} on the vehicles that '
-              'have one). Kept out of the vehicle\'s engine family, the nearest neighbours '
-              f'leave {_pct(fam5[1])} (5) and {_pct(fam15[1])} (15) against {_pct(fam5[0])} '
-              'before, and the linear correction fitted on the other families '
-              f'{_pct(lof[1])} against {_pct(lof[0])} ({_pct(rid[1])} ridge-penalised, with '
-              'the penalty chosen in its favour): what the model leaves is a property of '
+              f'engine (nearest 5 of other models: {p(mod5[1])}; the family factor of other '
+              f'models\' tests: {p(sib[0])} → {p(sib[1])} on the vehicles that have one). '
+              'Kept out of the vehicle\'s engine family, the nearest neighbours leave '
+              f'{p(fam5[1])} (5) and {p(fam15[1])} (15) against {p(fam5[0])} before, and the '
+              f'linear correction fitted on the other families {p(lof[1])} against '
+              f'{p(lof[0])} ({p(rid[1])} ridge-penalised, with the penalty chosen in its '
+              'favour): what the model leaves is a property of '
               'the engine family and the vehicle (the maker\'s calibration, its test '
               'choices) that the specification inputs do not carry, not a spread the model '
               'could still remove from them. A spec-sheet estimate of a vehicle whose engine '
