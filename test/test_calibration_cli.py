@@ -1,6 +1,7 @@
 """``vehicle-energy fit``: units, column detection, config fragments, plots, bad files."""
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -179,3 +180,61 @@ def test_fit_trip_from_a_rosbag(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out['coefficients']['engine.aux_power_w'] == pytest.approx(700.0, rel=0.05)
     assert out['scales']['c0_scale'] == pytest.approx(1.0, abs=0.03)
+
+
+def test_fit_tests_recovers_a_known_factor_from_measured_tests(tmp_path, capsys):
+    """The 'measured' tests are the model's own fuel / 1.1: the factor is 1.1 (hand check)."""
+    from energy_models import build_powertrain, simulate
+    from nodes.common.config import load_config
+    from nodes.common.cycles import load_cycle
+    cfg_path = 'config/generic_sedan_epa.yaml'
+    pt = build_powertrain(load_config(cfg_path))
+    model = {}
+    for name in ('udds', 'hwfet'):
+        _, t, v, s = load_cycle(name)
+        model[name] = simulate(pt, t, v, s).summary['fuel_l_per_100km']
+    # a trace of its own next to the tests file (the HWFET as a CSV), and mpg for the city
+    _, t, v, _ = load_cycle('hwfet')
+    (tmp_path / 'road.csv').write_text('time_s,speed_mps\n' + ''.join(
+        f'{a},{b}\n' for a, b in zip(t, v)))
+    tests = tmp_path / 'tests.csv'
+    tests.write_text('cycle,mpg\n'
+                     f"udds,{cmd_fit.MPG_L_PER_100KM / (model['udds'] / 1.1)}\n"
+                     f"road.csv,{cmd_fit.MPG_L_PER_100KM / (model['hwfet'] / 1.1)}\n")
+    out = tmp_path / 'frag.yaml'
+    assert main(['fit', 'tests', str(tests), '-c', cfg_path, '--json', '--out', str(out),
+                 '--plot', str(tmp_path / 'tests.png')]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res['coefficients']['engine.efficiency_factor'] == pytest.approx(1.1, rel=1e-4)
+    assert res['rmse'] < 1e-3 and res['rmse_unit'] == 'L/100 km' and res['n_used'] == 2
+    assert [r['test'] for r in res['tests']] == ['udds', 'road.csv']
+    frag = yaml.safe_load(out.read_text())['/**']['ros__parameters']
+    assert frag['engine']['efficiency_factor'] == pytest.approx(1.1, rel=1e-4)
+    assert (tmp_path / 'tests.png').stat().st_size > 0
+    # the calibrated config gives the measured fuel
+    cal = build_powertrain(load_config(cfg_path, ['engine.efficiency_factor=1.1']))
+    _, t, v, s = load_cycle('udds')
+    assert simulate(cal, t, v, s).summary['fuel_l_per_100km'] == pytest.approx(
+        model['udds'] / 1.1, rel=1e-6)
+
+
+@pytest.mark.parametrize('body,config,match', [
+    ('cycle,fuel_l_per_100km\nudds,7\n', None, 'give the vehicle --config'),
+    ('cycle,fuel_l_per_100km\nudds,7\n', 'config/bev_compact.yaml', 'powertrain icev'),
+    ('cycle,fuel_l_per_100km\nudds,x\n', 'config/generic_sedan_epa.yaml', 'row 2: .* number'),
+    ('cycle,fuel_l_per_100km\nudds,-3\n', 'config/generic_sedan_epa.yaml', 'row 2: .* > 0'),
+    ('cycle,fuel_l_per_100km\nnowhere,7\n', 'config/generic_sedan_epa.yaml',
+     'row 2: cycle .nowhere.: not a bundled cycle'),
+    ('cycle,speed\nudds,7\n', 'config/generic_sedan_epa.yaml', 'no measured fuel column'),
+    ('fuel_l_per_100km\n7\n', 'config/generic_sedan_epa.yaml', 'needs a header with cycle'),
+    ('cycle,fuel_l_per_100km\nudds,1.0\n', 'config/generic_sedan_epa.yaml',
+     'efficiency factor .* outside'),
+])
+def test_fit_tests_bad_input_is_one_line(tmp_path, capsys, body, config, match):
+    path = tmp_path / 'tests.csv'
+    path.write_text(body)
+    argv = ['fit', 'tests', str(path)] + (['-c', config] if config else [])
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert re.search(match, err), err

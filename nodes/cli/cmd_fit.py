@@ -7,6 +7,8 @@
                           (virtual elevation + least squares on power; see nodes.rides.calibrate)
 ``fit trip LOG``          time, speed (grade) and fuel rate or battery power (CSV or bag) →
                           C0 scale, Willans/motor-loss scale, auxiliary power (needs --config)
+``fit tests TESTS.csv``   measured fuel per distance of whole tests (a bundled cycle or a trace
+                          CSV per row) → the engine efficiency factor (W10) (needs --config)
 
 Columns are found by name (``speed``/``rpm``, ``torque``, ``fuel_rate``, ``fuel_power``,
 ``power``, ``efficiency``, ``time``, ``grade``...) with the unit taken from the header
@@ -401,24 +403,103 @@ def fit_trip(args):
     return res, coeffs, extra, 'trip'
 
 
-FITS = {'engine': fit_engine, 'motor': fit_motor, 'roadload': fit_roadload, 'trip': fit_trip}
+MPG_L_PER_100KM = 235.214583          # L/100 km = 235.2146 / mpg (US gallon, statute mile)
+
+
+def _tests(path):
+    """Measured tests of ``fit tests``: a list of dicts for ``family.calibrate_vehicle``.
+
+    CSV columns: ``cycle`` (a bundled cycle name or a trace CSV, relative to the file) and
+    the measured fuel, ``fuel_l_per_100km`` (or ``l_per_100km``) or ``mpg``. A bad row is a
+    one-line error naming the row (the header is row 1).
+    """
+    from nodes.common.cycles import load_cycle
+    try:
+        with open(path, newline='', encoding='utf-8-sig') as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CliError(f'{path}: {getattr(exc, "strerror", None) or exc}') from None
+    if not rows or 'cycle' not in rows[0]:
+        raise CliError(f'{path}: needs a header with cycle and fuel_l_per_100km or mpg, and '
+                       'a row per test')
+    keys = [k for k in ('fuel_l_per_100km', 'l_per_100km', 'mpg') if k in rows[0]]
+    if not keys:
+        raise CliError(f'{path}: no measured fuel column (fuel_l_per_100km, l_per_100km or '
+                       'mpg)')
+    tests = []
+    for i, row in enumerate(rows, start=2):
+        text = (row.get(keys[0]) or '').strip()
+        try:
+            value = float(text)
+        except ValueError:
+            raise CliError(f'{path} row {i}: {keys[0]} = {text!r} is not a number') from None
+        if not math.isfinite(value) or value <= 0:
+            raise CliError(f'{path} row {i}: {keys[0]} = {text!r} must be > 0')
+        fuel = MPG_L_PER_100KM / value if keys[0] == 'mpg' else value
+        name = (row.get('cycle') or '').strip()
+        trace = Path(path).parent / name
+        try:
+            _, t, v, slope = load_cycle(str(trace) if trace.is_file() else name)
+        except (OSError, ValueError) as exc:
+            raise CliError(f'{path} row {i}: {exc}') from None
+        tests.append({'name': name, 't_s': t, 'speed_mps': v, 'slope_rad': slope,
+                      'fuel_l_per_100km': fuel})
+    return tests
+
+
+def fit_tests(args):
+    """Engine efficiency factor (W10) from measured fuel per distance of whole tests."""
+    from nodes.validation import family
+    cfg = _vehicle(args)
+    if cfg is None:
+        raise CliError('tests: give the vehicle --config to calibrate')
+    if cfg.powertrain != 'icev':
+        raise CliError(f'tests: the efficiency factor calibrates an engine-only vehicle '
+                       f'(powertrain icev), not {cfg.powertrain}')
+    tests = _tests(args.file)
+    try:
+        frag, rep = family.calibrate_vehicle(dict(cfg.values), tests)
+    except ValueError as exc:
+        raise CliError(f'tests: {exc}') from None
+    f = frag['engine']['efficiency_factor']
+    meas = np.array([m for _, m, _ in rep])
+    cal = np.array([c for _, _, c in rep])
+    res = fitting.FitResult(coefficients={'engine.efficiency_factor': f},
+                            r2=fitting.r_squared(meas, cal) if len(rep) > 2 else float('nan'),
+                            rmse=fitting.rmse(meas, cal), unit='L/100 km', n_used=len(rep),
+                            data={'names': [t['name'] for t in tests],
+                                  'model': np.array([p for p, _, _ in rep]),
+                                  'measured': meas, 'calibrated': cal})
+    res.notes.append('whole tests as driven, warm engine: a cold start (FTP bag 1) is not in '
+                     'the model, give hot-start or stabilised results')
+    report = [{'test': t['name'], 'model_l_per_100km': p, 'measured_l_per_100km': m,
+               'calibrated_l_per_100km': c} for t, (p, m, c) in zip(tests, rep)]
+    return res, {'engine.efficiency_factor': f}, {'tests': report}, 'tests'
+
+
+FITS = {'engine': fit_engine, 'motor': fit_motor, 'roadload': fit_roadload, 'trip': fit_trip,
+        'tests': fit_tests}
 
 
 def register(sub):
     """Add the ``fit`` sub-parser."""
     p = sub.add_parser(
-        'fit', help='calibrate coefficients from an engine/motor map, coast-down or trip',
+        'fit', help='calibrate coefficients from an engine/motor map, coast-down, trip or '
+                    'measured tests',
         description='Least-squares calibration: Willans engine (2.24) from an engine map, '
                     'quadratic motor (2.36) from a motor map, road load C0..C2 (2.3) from a '
-                    'coast-down (integrating 2.1), or refinement against a logged trip. '
+                    'coast-down (integrating 2.1), refinement against a logged trip, or '
+                    'the engine efficiency factor (W10) from measured tests. '
                     'Prints the goodness of fit and a config fragment to paste.')
     p.add_argument('kind', choices=sorted(FITS) + ['ride'])
     p.add_argument('file', help='CSV (or, for trip, a rosbag directory/.db3/.mcap; for ride, '
-                                'a FIT/TCX/GPX/CSV ride with a power meter)')
+                                'a FIT/TCX/GPX/CSV ride with a power meter; for tests, a CSV '
+                                'of cycle and measured fuel_l_per_100km or mpg per test)')
     p.add_argument('--units', action='append', default=[], metavar='ROLE=UNIT',
                    help='units of columns whose header has none, e.g. speed=rpm,'
                         'fuel_rate=g/s,torque=lbft (roles: ' + ', '.join(ROLES) + ')')
-    p.add_argument('--config', '-c', help='vehicle config (mass for roadload; base for trip)')
+    p.add_argument('--config', '-c',
+                   help='vehicle config (mass for roadload; base for trip and tests)')
     add_overrides(p, what='a parameter of --config')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--plot', metavar='PNG', help='plot data and fit')
@@ -514,7 +595,7 @@ def _jsonable(x):
 
 
 def plot_fit(kind, res, path):
-    """PNG of data and fit: Willans lines vs map, motor power, coast-down, trip windows."""
+    """PNG of data and fit: Willans lines vs map, motor power, coast-down, trip windows, tests."""
     from nodes.common.plots import _pyplot
     plt = _pyplot()
     d = res.data
@@ -539,6 +620,14 @@ def plot_fit(kind, res, path):
         ax.plot(lim, lim, 'k-', lw=0.6)
         ax.set_xlabel('map electric power [kW]')
         ax.set_ylabel('quadratic model (2.36) [kW]')
+    elif kind == 'tests':
+        x = np.arange(len(d['names']))
+        for j, (key, label) in enumerate((('model', 'model (factor 1)'),
+                                          ('measured', 'measured'),
+                                          ('calibrated', 'calibrated (W10)'))):
+            ax.bar(x + (j - 1) * 0.27, d[key], 0.27, label=label)
+        ax.set_xticks(x, d['names'], fontsize=7)
+        ax.set_ylabel('fuel [L/100 km]')
     elif kind == 'roadload':
         ax.plot(d['t_s'], d['speed_mps'] * 3.6, '.', ms=3, label='measured')
         ax.plot(d['t_s'], d['fitted_mps'] * 3.6, '-', label='integrated (2.1) fit')
