@@ -403,7 +403,7 @@ def fit_trip(args):
     return res, coeffs, extra, 'trip'
 
 
-MPG_L_PER_100KM = 235.214583          # L/100 km = 235.2146 / mpg (US gallon, statute mile)
+MPG_L_PER_100KM = 1e5 / 1609.344 * 3.785411784   # L/100 km × mpg (US gallon, statute mile)
 
 
 def _tests(path):

@@ -8,9 +8,10 @@ one it corrects. A group is a vehicle's engine family (:func:`nodes.validation.f
 family_key`), its model (make and the first word of the model name) or its make
 (:func:`group_keys`).
 
-- :func:`neighbour_error`: copy to each held-out vehicle the mean error of its k nearest
-  training vehicles in the standardised input columns, neighbours of its own group left out
-  (with no group left out this is :func:`nodes.validation.report.neighbour_bound`);
+- :func:`nearest`, :func:`neighbour_error`: copy to each held-out vehicle the mean error of
+  its k nearest training vehicles in the standardised input columns, neighbours of its own
+  group left out (with no group left out this is :func:`nodes.validation.report.
+  neighbour_bound`);
 - :func:`leave_group_out_linear`: the best linear correction of the error on the columns,
   fitted on the vehicles of every other group, applied to each group's vehicles;
 - :func:`sibling_factor_errors`: the engine-family efficiency factor (W10) fitted on the
@@ -54,17 +55,15 @@ def _codes(groups):
     return np.array([index.setdefault(g, len(index)) for g in groups])
 
 
-def neighbour_error(x, err, train, groups=None, k=1):
-    """Held-out mean |error| after copying the mean error of the k nearest training vehicles.
+def nearest(x, train, groups=None, k=1):
+    """The k nearest training vehicles of each scored one, its own group excluded.
 
-    ``x``: (n, m) standardised input columns; ``err``: (n, c) errors per cycle; ``train``:
-    (n,) bool, the vehicles that may be neighbours (the others are scored); ``groups``: a key
-    per vehicle, neighbours of the scored vehicle's own group excluded (None: none
-    excluded). Returns (before, after, scored): mean |err| of the scored vehicles, the same
-    after the correction, and how many were scored (a vehicle with fewer than k admissible
-    neighbours keeps its error).
+    ``x``: (n, m) standardised input columns; ``train``: (n,) bool, the vehicles that may be
+    neighbours (the others are scored); ``groups``: a key per vehicle (None: none excluded).
+    Returns (scored indices, (scored, k) indices of the neighbours in ``x``, (scored,) bool:
+    k admissible neighbours found).
     """
-    x, err, train = np.asarray(x, float), np.asarray(err, float), np.asarray(train, bool)
+    x, train = np.asarray(x, float), np.asarray(train, bool)
     ti, hi = np.flatnonzero(train), np.flatnonzero(~train)
     if not len(hi):
         raise ValueError('no vehicle to score (every row is training)')
@@ -75,7 +74,20 @@ def neighbour_error(x, err, train, groups=None, k=1):
     order = np.argsort(d2, axis=1, kind='stable')[:, :k]
     enough = (np.isfinite(np.take_along_axis(d2, order, axis=1)).all(axis=1)
               & (order.shape[1] == k))
-    corr = np.where(enough[:, None], err[ti][order].mean(axis=1), 0.0)
+    return hi, ti[order], enough
+
+
+def neighbour_error(x, err, train, groups=None, k=1):
+    """Held-out mean |error| after copying the mean error of the k nearest training vehicles.
+
+    ``x``, ``train``, ``groups``, ``k``: as :func:`nearest`; ``err``: (n, c) errors per
+    cycle. Returns (before, after, scored): mean |err| of the scored vehicles, the same
+    after the correction, and how many were scored (a vehicle with fewer than k admissible
+    neighbours keeps its error).
+    """
+    err = np.asarray(err, float)
+    hi, nn, enough = nearest(x, train, groups, k)
+    corr = np.where(enough[:, None], err[nn].mean(axis=1), 0.0)
     return (float(np.abs(err[hi]).mean()), float(np.abs(err[hi] - corr).mean()),
             int(len(hi)))
 

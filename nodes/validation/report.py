@@ -326,9 +326,8 @@ def neighbour_bound(rows, records, table=()):
     err = np.array([[r['udds_err'], r['hwfet_err']] for r in recs])
     train = np.array([r['split'] == 'training' for r in recs])
     before, after, _ = information.neighbour_error(x, err, train)
-    ti, hi = np.flatnonzero(train), np.flatnonzero(~train)
-    nn = ti[np.argmin(((x[hi, None, :] - x[None, ti, :]) ** 2).sum(-1), axis=1)]
-    same = np.mean([recs[i]['make'] == recs[j]['make'] for i, j in zip(hi, nn)])
+    hi, nn, _ = information.nearest(x, train)
+    same = np.mean([recs[i]['make'] == recs[j]['make'] for i, j in zip(hi, nn[:, 0])])
     return before, after, float(same)
 
 
